@@ -1,0 +1,222 @@
+"""One typed, frozen config; strict loading from experiment files (YAML or
+TOML, data only) and ``key=value`` overrides.
+
+Defaults are the paper's Table 1 where it gives a value. Unknown keys fail
+with the closest known key suggested; values are type-checked and
+range-checked; every problem is a `ConfigError` with a one-line message.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import tomllib
+import typing
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A config value or file is invalid; the message names the problem."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    # what to train
+    task: str = "pointmass-4goal"
+    seed: int = 0
+    total_env_steps: int = 200_000
+    # embedding (Table 1: 3-D Gaussian; Bernoulli: 3 bits, Concrete temperature 0.5)
+    embedding: str = "gaussian"
+    latent_dim: int = 3
+    temperature: float = 0.5
+    z_period: int = 0  # steps z is held; 0 = the whole episode
+    # acting
+    num_envs: int = 16
+    episode_length: int = 0  # 0 = the task's own
+    # replay and learning (Table 1: buffer 1e5, minibatch 32, γ 0.99, Adam 1e-4)
+    replay_capacity: int = 100_000
+    batch_size: int = 32
+    seq_len: int = 10  # N: transitions per Retrace sequence
+    history: int = 5  # H: inference segment is H+1 states
+    learning_starts: int = 1_000  # transitions in replay before updates begin
+    updates_per_iter: int = 1  # learner updates per env step of all envs
+    chunk_iters: int = 100  # env steps of all envs per compiled chunk
+    gamma: float = 0.99
+    retrace_lambda: float = 1.0
+    trace_z_ratio: str = "per_draw"  # or "every_step" (paper Eq. 7 literally)
+    # entropy weights (Table 1) — traced, sweepable
+    alpha1: float = 1e-4
+    alpha2: float = 1e-5
+    alpha3: float = 1e-4
+    # optimisation — traced, sweepable
+    lr_policy: float = 1e-4
+    lr_q: float = 1e-4
+    lr_inference: float = 1e-4
+    max_grad_norm: float = 0.0  # 0 = no clipping
+    target_update: str = "polyak"  # or "copy"
+    tau: float = 0.005  # Polyak rate
+    target_period: int = 100  # updates between copies when target_update = "copy"
+    # networks (Table 1)
+    policy_hidden: tuple[int, ...] = (100, 100)
+    q_hidden: tuple[int, ...] = (200, 200)
+    inference_hidden: tuple[int, ...] = (100, 100)
+    normalize_obs: bool = True
+    # evaluation (fixed protocol, skill_mjx.evaluation) and output
+    eval_every: int = 20_000  # env steps between evaluations; 0 = only at the end
+    eval_episodes: int = 4  # episodes per embedding sample
+    eval_samples: int = 8  # embedding samples per task
+    run_dir: str = "runs"
+    run_name: str = ""  # "" = <task>-<timestamp>
+
+    def __post_init__(self):
+        validate(self)
+
+    def replace(self, **kw) -> "Config":
+        return dataclasses.replace(self, **kw)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in dataclasses.fields(self)}
+
+
+FIELDS = {f.name: f for f in dataclasses.fields(Config)}
+_HINTS = typing.get_type_hints(Config)
+_CHOICES = {
+    "embedding": ("gaussian", "bernoulli"),
+    "trace_z_ratio": ("per_draw", "every_step"),
+    "target_update": ("polyak", "copy"),
+}
+_POSITIVE = (
+    "total_env_steps", "latent_dim", "temperature", "num_envs", "replay_capacity", "batch_size", "seq_len",
+    "updates_per_iter", "chunk_iters", "target_period", "eval_episodes", "eval_samples", "lr_policy", "lr_q", "lr_inference",
+)
+_NON_NEGATIVE = ("eval_every", "z_period", "episode_length", "history", "learning_starts", "alpha1", "alpha2", "alpha3", "max_grad_norm", "seed")
+
+
+def validate(cfg: Config) -> None:
+    for name, choices in _CHOICES.items():
+        if getattr(cfg, name) not in choices:
+            raise ConfigError(f"{name}={getattr(cfg, name)!r} is not one of {', '.join(choices)}")
+    for name in _POSITIVE:
+        if not getattr(cfg, name) > 0:
+            raise ConfigError(f"{name} must be > 0, got {getattr(cfg, name)}")
+    for name in _NON_NEGATIVE:
+        if not getattr(cfg, name) >= 0:
+            raise ConfigError(f"{name} must be >= 0, got {getattr(cfg, name)}")
+    if not 0.0 <= cfg.gamma < 1.0:
+        raise ConfigError(f"gamma must be in [0, 1), got {cfg.gamma}")
+    if not 0.0 <= cfg.retrace_lambda <= 1.0:
+        raise ConfigError(f"retrace_lambda must be in [0, 1], got {cfg.retrace_lambda}")
+    if not 0.0 < cfg.tau <= 1.0:
+        raise ConfigError(f"tau must be in (0, 1], got {cfg.tau}")
+    for name in ("policy_hidden", "q_hidden", "inference_hidden"):
+        if not getattr(cfg, name) or any(h <= 0 for h in getattr(cfg, name)):
+            raise ConfigError(f"{name} must be a non-empty list of positive sizes, got {list(getattr(cfg, name))}")
+    window = cfg.seq_len + 1 + cfg.history
+    if cfg.replay_capacity // cfg.num_envs < window:
+        raise ConfigError(
+            f"replay_capacity={cfg.replay_capacity} holds {cfg.replay_capacity // cfg.num_envs} steps per env "
+            f"(num_envs={cfg.num_envs}), fewer than seq_len+1+history={window}"
+        )
+
+
+def _coerce(name: str, value: Any) -> Any:
+    """Check (and for strings from the command line, parse) one value against its field type."""
+    hint = _HINTS[name]
+    if isinstance(value, str) and hint is not str:
+        try:
+            value = yaml.safe_load(value)  # "1e-4" -> float, "[64, 64]" -> list, "true" -> bool
+        except yaml.YAMLError as e:
+            raise ConfigError(f"{name}: cannot parse {value!r}") from e
+        if hint is float and isinstance(value, str):
+            try:
+                value = float(value)
+            except ValueError:
+                pass
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{name} must be true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{name} must be an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{name} must be a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{name} must be a string, got {value!r}")
+        return value
+    # tuple[int, ...]
+    if not isinstance(value, (list, tuple)) or any(isinstance(v, bool) or not isinstance(v, int) for v in value):
+        raise ConfigError(f"{name} must be a list of integers, got {value!r}")
+    return tuple(value)
+
+
+def _check_key(name: str) -> None:
+    if name not in FIELDS:
+        close = difflib.get_close_matches(name, FIELDS, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise ConfigError(f"unknown config key {name!r}{hint}")
+
+
+def from_dict(values: dict[str, Any], base: Config | None = None) -> Config:
+    """A Config from `base` (default: defaults) with `values` checked and applied."""
+    if not isinstance(values, dict):
+        raise ConfigError(f"config must be a mapping of keys to values, got {type(values).__name__}")
+    changes = {}
+    for name, value in values.items():
+        if not isinstance(name, str):
+            raise ConfigError(f"config keys must be strings, got {name!r}")
+        _check_key(name)
+        changes[name] = _coerce(name, value)
+    try:
+        return dataclasses.replace(base or Config(), **changes)
+    except TypeError as e:  # pragma: no cover - defensive
+        raise ConfigError(str(e)) from e
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """``["alpha2=1e-4", "seed=3"]`` -> raw dict (values coerced by `from_dict`)."""
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r} is not key=value")
+        key, value = item.split("=", 1)
+        key = key.strip()
+        _check_key(key)
+        out[key] = value
+    return out
+
+
+def read_file(path: str | Path) -> dict[str, Any]:
+    """Read an experiment file as plain data (YAML safe loader or TOML)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"experiment file not found: {path}")
+    text = path.read_text()
+    try:
+        if path.suffix == ".toml":
+            data = tomllib.loads(text)
+        elif path.suffix in (".yaml", ".yml"):
+            data = yaml.safe_load(text)
+        else:
+            raise ConfigError(f"experiment file {path} must end in .yaml, .yml or .toml")
+    except (yaml.YAMLError, tomllib.TOMLDecodeError) as e:
+        first = str(e).strip().splitlines()[0]
+        raise ConfigError(f"cannot parse {path}: {first}") from e
+    return {} if data is None else data
+
+
+def load(path: str | Path | None = None, overrides: list[str] | None = None, base: dict | None = None) -> Config:
+    """Defaults ← `base` ← experiment file ← key=value overrides."""
+    cfg = from_dict(base or {})
+    if path is not None:
+        cfg = from_dict(read_file(path), cfg)
+    if overrides:
+        cfg = from_dict(parse_overrides(overrides), cfg)
+    return cfg

@@ -1,0 +1,124 @@
+"""Skill-embedding distributions p(z|t) and q(z|a, s^H).
+
+Two classes share one small interface (``sample``, ``log_prob``,
+``entropy``, ``kl``), built from raw network outputs by `make_distribution`:
+
+* ``gaussian``: diagonal Gaussian over distrax, params = [mean, log_std]
+  (2·dim); samples are reparameterised (paper A.5.1, ε_z ~ N(0, I)).
+* ``bernoulli``: a multivariate Bernoulli of ``dim`` bits through its
+  Concrete (binary Gumbel-softmax) relaxation (Maddison et al. 2017), params
+  = logits (dim). Samples y = sigmoid((l + L)/τ), L ~ Logistic(0, 1), lie in
+  (0, 1) and are reparameterised. ``log_prob`` is the density of the relaxed
+  sample (used in acting, trace weights and the inference loss);
+  ``entropy`` and ``kl`` are the closed forms of the underlying Bernoulli
+  (DESIGN "The method").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import distrax
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+KINDS = ("gaussian", "bernoulli")
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+_EPS = 1e-6
+
+
+def params_size(kind: str, dim: int) -> int:
+    if kind == "gaussian":
+        return 2 * dim
+    if kind == "bernoulli":
+        return dim
+    raise ValueError(f"unknown embedding kind {kind!r}; choose one of {KINDS}")
+
+
+@struct.dataclass
+class Gaussian:
+    mean: jax.Array  # [..., d]
+    log_std: jax.Array  # [..., d]
+
+    @property
+    def _dist(self):
+        return distrax.MultivariateNormalDiag(self.mean, jnp.exp(self.log_std))
+
+    def sample(self, key: jax.Array) -> jax.Array:
+        eps = jax.random.normal(key, self.mean.shape, self.mean.dtype)
+        return self.mean + jnp.exp(self.log_std) * eps
+
+    def log_prob(self, z: jax.Array) -> jax.Array:
+        return self._dist.log_prob(z)
+
+    def entropy(self) -> jax.Array:
+        return self._dist.entropy()
+
+    def kl(self, other: "Gaussian") -> jax.Array:
+        return self._dist.kl_divergence(other._dist)
+
+    def mode(self) -> jax.Array:
+        return self.mean
+
+
+@struct.dataclass
+class RelaxedBernoulli:
+    logits: jax.Array  # [..., d]
+    temperature: jax.Array | float = struct.field(pytree_node=False, default=0.5)
+
+    @property
+    def _bernoulli(self):
+        return distrax.Independent(distrax.Bernoulli(logits=self.logits), 1)
+
+    def sample(self, key: jax.Array) -> jax.Array:
+        u = jax.random.uniform(key, self.logits.shape, self.logits.dtype, minval=_EPS, maxval=1.0 - _EPS)
+        noise = jnp.log(u) - jnp.log1p(-u)  # Logistic(0, 1)
+        # Clipped so that samples stay strictly inside (0, 1) in float32.
+        return jnp.clip(jax.nn.sigmoid((self.logits + noise) / self.temperature), _EPS, 1.0 - _EPS)
+
+    def log_prob(self, y: jax.Array) -> jax.Array:
+        """Log density of a relaxed sample y ∈ (0,1)^d (BinConcrete, Maddison et al. Eq. 21)."""
+        y = jnp.clip(y, _EPS, 1.0 - _EPS)
+        x = jnp.log(y) - jnp.log1p(-y)  # logit(y)
+        u = self.temperature * x - self.logits
+        log_px = jnp.log(self.temperature) - u - 2.0 * jax.nn.softplus(-u)
+        # change of variables y = sigmoid(x): log|dx/dy| = -log y - log(1-y)
+        log_py = log_px + jax.nn.softplus(-x) + jax.nn.softplus(x)
+        return jnp.sum(log_py, axis=-1)
+
+    def entropy(self) -> jax.Array:
+        return self._bernoulli.entropy()
+
+    def kl(self, other: "RelaxedBernoulli") -> jax.Array:
+        return self._bernoulli.kl_divergence(other._bernoulli)
+
+    def mode(self) -> jax.Array:
+        return (self.logits > 0).astype(self.logits.dtype)
+
+
+@dataclasses.dataclass(frozen=True)
+class EmbeddingSpec:
+    """Static description of an embedding class: kind, dimension, temperature."""
+
+    kind: str = "gaussian"
+    dim: int = 3
+    temperature: float = 0.5
+
+    def __post_init__(self):
+        params_size(self.kind, self.dim)
+        if self.dim <= 0:
+            raise ValueError(f"latent_dim must be positive, got {self.dim}")
+        if not self.temperature > 0:
+            raise ValueError(f"temperature must be positive, got {self.temperature}")
+
+    @property
+    def params_size(self) -> int:
+        return params_size(self.kind, self.dim)
+
+    def make(self, params: jax.Array):
+        """Distribution from raw network outputs [..., params_size]."""
+        if self.kind == "gaussian":
+            mean, log_std = jnp.split(params, 2, axis=-1)
+            return Gaussian(mean, jnp.clip(log_std, LOG_STD_MIN, LOG_STD_MAX))
+        return RelaxedBernoulli(params, self.temperature)

@@ -1,0 +1,78 @@
+"""The one fixed evaluation protocol (DESIGN "Evaluation").
+
+For every task t and every one of ``num_samples`` embedding samples
+z ~ p(z|t) (fixed seed), run ``episodes`` episodes with the policy's mean
+action and z held for the whole episode (the pretraining ``z_period`` is
+not applied: one skill per episode, as in the paper's trajectory figures).
+An episode succeeds when the task's ``success`` metric is 1 at its last
+step. Returns per-task success rate and mean return, plus the raw
+per-episode arrays for interval estimates across seeds.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+
+from skill_mjx import networks as nw
+from skill_mjx.losses import Networks
+
+
+def rollout(env, policy: Callable, key: jax.Array, tasks: jax.Array, episode_length: int):
+    """Run one episode per entry of `tasks` (vmapped, no auto-reset).
+
+    policy(obs [n, obs], key) -> action [n, A]. Returns (returns [n],
+    final success [n], positions [n, L+1, obs] of the observations).
+    """
+    k_reset, k_pol = jax.random.split(key)
+    state = jax.vmap(env.reset)(jax.random.split(k_reset, tasks.shape[0]), tasks)
+
+    def body(s, k):
+        a = policy(s.obs, k)
+        nxt = jax.vmap(env.step)(s, a)
+        return nxt, (nxt.reward, nxt.metrics["success"], nxt.obs)
+
+    _, (rew, succ, obs) = jax.lax.scan(body, state, jax.random.split(k_pol, episode_length))
+    traj = jnp.concatenate([state.obs[None], obs], 0).swapaxes(0, 1)
+    return jnp.sum(rew, 0), succ[-1], traj
+
+
+def make_evaluator(nets: Networks, env, episode_length: int, episodes: int = 4, num_samples: int = 8, deterministic=True):
+    """evaluate(params, norm, key) -> {"success": [T], "return": [T], "episode_success": [T, S*E], ...}."""
+    T = nets.num_tasks
+    n = episodes * num_samples
+    tasks = jnp.repeat(jnp.arange(T), n)  # [T*n]
+
+    def evaluate(params, norm: nw.RunningStats, key: jax.Array):
+        k_z, k_roll = jax.random.split(key)
+        z_keys = jax.random.split(k_z, T * num_samples)
+        z = jax.vmap(lambda k, t: nets.embed(params.embedding, t).sample(k))(z_keys, jnp.repeat(jnp.arange(T), num_samples))
+        z = jnp.repeat(z, episodes, axis=0)  # [T*n, d]
+
+        def policy(obs, k):
+            mean, log_std = nets.policy.apply(params.policy, norm.normalize(obs), z)
+            if deterministic:
+                return jnp.tanh(mean)
+            return nw.tanh_gaussian_sample(k, mean, log_std)[0]
+
+        ret, succ, traj = rollout(env, policy, k_roll, tasks, episode_length)
+        return {
+            "success": succ.reshape(T, n).mean(1),
+            "return": ret.reshape(T, n).mean(1),
+            "episode_success": succ.reshape(T, n),
+            "episode_return": ret.reshape(T, n),
+            "trajectories": traj.reshape((T, n) + traj.shape[1:]),
+        }
+
+    return evaluate
+
+
+def evaluate_random(env, episode_length: int, key: jax.Array, episodes_per_task: int = 32):
+    """The uniform-random-action baseline under the same protocol."""
+    T = env.num_tasks
+    tasks = jnp.repeat(jnp.arange(T), episodes_per_task)
+    policy = lambda obs, k: jax.random.uniform(k, (obs.shape[0], env.action_size), minval=-1.0, maxval=1.0)  # noqa: E731
+    ret, succ, _ = rollout(env, policy, key, tasks, episode_length)
+    return {"success": succ.reshape(T, -1).mean(1), "return": ret.reshape(T, -1).mean(1)}

@@ -1,0 +1,268 @@
+"""The compiled learner: `TrainState` and `make_train_step(config, env)`.
+
+One call of `Learner.step` runs ``chunk_iters`` iterations inside one
+`lax.scan`, each: draw z where due, act in all vmapped envs, insert one row
+into replay, then ``updates_per_iter`` updates of all four networks (policy,
+Q, inference, embedding) from sampled windows, and the target-network
+update. Everything a sweep varies (α1–α3, learning rates, τ, the seed) lives
+in the state as traced arrays, so ``jax.jit(jax.vmap(step))`` over stacked
+states trains a whole sweep as one program.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from skill_mjx import networks as nw
+from skill_mjx.config import Config, ConfigError
+from skill_mjx.embeddings import EmbeddingSpec
+from skill_mjx.envs import State, VmapEnv, wrap
+from skill_mjx.losses import HParams, Networks, Params, make_loss
+from skill_mjx.replay import Replay, ReplayState, Transition, make_replay
+
+
+@struct.dataclass
+class ActorState:
+    z: jax.Array  # [E, d] embedding in effect
+    z_left: jax.Array  # [E] int32 steps until z is redrawn (<= 0: draw now)
+    logb_z: jax.Array  # [E] log b(z|t) of the current draw
+    ep_return: jax.Array  # [E] task return of the running episode
+
+
+@struct.dataclass
+class TrainState:
+    params: Params
+    target_q: Any
+    opt_state: dict[str, Any]  # "actor" (policy + embedding), "q", "inference"
+    norm: nw.RunningStats
+    replay: ReplayState
+    env_state: State  # batched [E]
+    actor: ActorState
+    hparams: HParams
+    key: jax.Array
+    iteration: jax.Array  # int32 iterations done (env steps of all envs)
+    updates: jax.Array  # int32 learner updates done
+
+
+def hparams_from(config: Config) -> HParams:
+    f = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    return HParams(
+        alpha1=f(config.alpha1), alpha2=f(config.alpha2), alpha3=f(config.alpha3),
+        lr_policy=f(config.lr_policy), lr_q=f(config.lr_q), lr_inference=f(config.lr_inference), tau=f(config.tau),
+    )
+
+
+def make_networks(config: Config, env) -> Networks:
+    spec = EmbeddingSpec(config.embedding, config.latent_dim, config.temperature)
+    return Networks(
+        policy=nw.Policy(config.policy_hidden, env.action_size),
+        q=nw.QNetwork(config.q_hidden),
+        inference=nw.Inference(config.inference_hidden, spec.params_size),
+        embedding=nw.Embedding(spec.params_size),
+        spec=spec,
+        num_tasks=env.num_tasks,
+        seq_len=config.seq_len,
+        history=config.history,
+        gamma=config.gamma,
+        retrace_lambda=config.retrace_lambda,
+        trace_z_ratio=config.trace_z_ratio,
+    )
+
+
+def _optimizer(max_grad_norm: float):
+    def make(learning_rate):
+        adam = optax.adam(learning_rate)
+        return optax.chain(optax.clip_by_global_norm(max_grad_norm), adam) if max_grad_norm > 0 else adam
+
+    return optax.inject_hyperparams(make)
+
+
+def _all_finite(tree) -> jax.Array:
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]))
+
+
+@dataclasses.dataclass(frozen=True)
+class Learner:
+    """What `make_train_step` builds: static pieces plus the two compiled functions."""
+
+    config: Config
+    env: Any  # the wrapped, vmapped env
+    nets: Networks
+    replay: Replay
+    init: Callable[[jax.Array, HParams], TrainState]
+    step: Callable[[TrainState], tuple[TrainState, dict]]  # one compiled chunk
+    trace_count: Callable[[], int]  # times `step` was traced (recompiles show here)
+
+    @property
+    def env_steps_per_chunk(self) -> int:
+        return self.config.chunk_iters * self.config.num_envs
+
+
+def make_train_step(config: Config, env, donate: bool = True) -> Learner:
+    """Build the learner for `config` on `env` (an unwrapped registered task).
+
+    Raises `ConfigError` naming the value when sizes are inconsistent.
+    """
+    episode_length = config.episode_length or env.episode_length
+    z_period = config.z_period or episode_length
+    venv = VmapEnv(wrap(env, episode_length), config.num_envs)
+    nets = make_networks(config, env)
+    try:
+        replay = make_replay(config.replay_capacity, config.num_envs, config.seq_len, config.history, config.batch_size)
+    except ValueError as e:
+        raise ConfigError(str(e)) from e
+    loss_fn = make_loss(nets)
+    opt = _optimizer(config.max_grad_norm)
+    E, T, d = config.num_envs, env.num_tasks, config.latent_dim
+    min_rows = max(replay.window, -(-config.learning_starts // E))
+
+    def init(key: jax.Array, hp: HParams) -> TrainState:
+        k_env, k_pi, k_q, k_inf, k_emb, key = jax.random.split(key, 6)
+        env_state = venv.reset(k_env)
+        obs = jnp.zeros((env.obs_size,))
+        act = jnp.zeros((env.action_size,))
+        z = jnp.zeros((d,))
+        seg = jnp.zeros((config.history + 1, env.obs_size))
+        params = Params(
+            policy=nets.policy.init(k_pi, obs, z),
+            q=nets.q.init(k_q, obs, act, z, jnp.zeros((T,))),
+            inference=nets.inference.init(k_inf, seg, act),
+            embedding=nets.embedding.init(k_emb, jnp.zeros((T,))),
+        )
+        opt_state = {
+            "actor": opt(learning_rate=hp.lr_policy).init({"policy": params.policy, "embedding": params.embedding}),
+            "q": opt(learning_rate=hp.lr_q).init(params.q),
+            "inference": opt(learning_rate=hp.lr_inference).init(params.inference),
+        }
+        example = Transition(
+            obs=obs, next_obs=obs, action=act, action_raw=act, reward=jnp.zeros(()), terminal=jnp.zeros(()),
+            boundary=jnp.zeros(()), valid=jnp.zeros(()), task=jnp.zeros((), jnp.int32), ep_step=jnp.zeros((), jnp.int32),
+            z=z, z_drawn=jnp.zeros(()), logb_a=jnp.zeros(()), logb_z=jnp.zeros(()),
+        )
+        actor = ActorState(jnp.zeros((E, d)), jnp.zeros((E,), jnp.int32), jnp.zeros((E,)), jnp.zeros((E,)))
+        return TrainState(
+            params=params, target_q=params.q, opt_state=opt_state, norm=nw.RunningStats.create(env.obs_size),
+            replay=replay.init(example), env_state=env_state, actor=actor, hparams=hp, key=key,
+            iteration=jnp.zeros((), jnp.int32), updates=jnp.zeros((), jnp.int32),
+        )
+
+    # ---------------------------------------------------------------- learning
+    def update(ts: TrainState, key: jax.Array) -> tuple[TrainState, dict]:
+        k_sample, k_loss = jax.random.split(key)
+        win = replay.sample(ts.replay, k_sample)  # leaves [B, H+N+1, ...]
+        (total, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+            ts.params, ts.target_q, ts.norm, win, ts.hparams, k_loss
+        )
+        hp, p, o = ts.hparams, ts.params, ts.opt_state
+        actor_p = {"policy": p.policy, "embedding": p.embedding}
+        u_a, o_a = opt(learning_rate=hp.lr_policy).update({"policy": grads.policy, "embedding": grads.embedding}, o["actor"], actor_p)
+        u_q, o_q = opt(learning_rate=hp.lr_q).update(grads.q, o["q"], p.q)
+        u_i, o_i = opt(learning_rate=hp.lr_inference).update(grads.inference, o["inference"], p.inference)
+        actor_p = optax.apply_updates(actor_p, u_a)
+        new_params = Params(
+            policy=actor_p["policy"], q=optax.apply_updates(p.q, u_q),
+            inference=optax.apply_updates(p.inference, u_i), embedding=actor_p["embedding"],
+        )
+        new_opt = {"actor": o_a, "q": o_q, "inference": o_i}
+        # A non-finite loss or gradient skips the update (counted) instead of poisoning the run.
+        ok = jnp.isfinite(total) & _all_finite(grads)
+        keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, old)  # noqa: E731
+        new_params, new_opt = keep(new_params, p), keep(new_opt, o)
+        updates = ts.updates + ok.astype(jnp.int32)
+        if config.target_update == "polyak":
+            target = jax.tree.map(lambda t, q: t + hp.tau * (q - t), ts.target_q, new_params.q)
+        else:
+            copy = ok & (updates % config.target_period == 0)
+            target = jax.tree.map(lambda t, q: jnp.where(copy, q, t), ts.target_q, new_params.q)
+        metrics = dict(metrics, **{"learner/skipped_updates": 1.0 - ok.astype(jnp.float32)})
+        return ts.replace(params=new_params, opt_state=new_opt, target_q=target, updates=updates), metrics
+
+    def updates_block(ts: TrainState, key: jax.Array):
+        ts, metrics = jax.lax.scan(update, ts, jax.random.split(key, config.updates_per_iter))
+        return ts, jax.tree.map(jnp.mean, metrics)
+
+    # ------------------------------------------------------------------ acting
+    def act(ts: TrainState, key: jax.Array) -> tuple[TrainState, dict]:
+        k_z, k_a = jax.random.split(key)
+        s = ts.env_state
+        norm = ts.norm.update(s.obs) if config.normalize_obs else ts.norm
+        task = s.info["task"]  # [E]
+        need = ts.actor.z_left <= 0
+        emb = nets.embed(ts.params.embedding, task)
+        z_new = emb.sample(k_z)
+        z = jnp.where(need[:, None], z_new, ts.actor.z)
+        logb_z = jnp.where(need, emb.log_prob(z_new), ts.actor.logb_z)
+        z_left = jnp.where(need, z_period, ts.actor.z_left) - 1
+        mean, log_std = nets.policy.apply(ts.params.policy, norm.normalize(s.obs), z)
+        a, u, logb_a = nw.tanh_gaussian_sample(k_a, mean, log_std)
+        nxt = venv.step(s, a)
+        trunc, nonfinite = nxt.info["truncation"], nxt.info["nonfinite"]
+        trans = Transition(
+            obs=s.obs, next_obs=nxt.info["last_obs"], action=a, action_raw=u, reward=nxt.reward,
+            terminal=nxt.done * (1.0 - trunc) * (1.0 - nonfinite), boundary=nxt.done, valid=1.0 - nonfinite,
+            task=task, ep_step=s.info["steps"], z=z, z_drawn=need.astype(jnp.float32), logb_a=logb_a, logb_z=logb_z,
+        )
+        ep_return = ts.actor.ep_return + nxt.reward
+        ended = nxt.done * (1.0 - nonfinite)  # episodes that finished normally
+        per_task = jax.nn.one_hot(task, T) * ended[:, None]  # [E, T]
+        metrics = {
+            "episodes": jnp.sum(per_task, 0),
+            "return_sum": jnp.sum(per_task * ep_return[:, None], 0),
+            "success_sum": jnp.sum(per_task * nxt.metrics["success"][:, None], 0),
+            "nonfinite": jnp.sum(nonfinite),
+        }
+        actor = ActorState(
+            z=z, z_left=jnp.where(nxt.done > 0, 0, z_left), logb_z=logb_z,
+            ep_return=jnp.where(nxt.done > 0, 0.0, ep_return),
+        )
+        ts = ts.replace(env_state=nxt, actor=actor, norm=norm, replay=replay.add(ts.replay, trans))
+        return ts, metrics
+
+    template: dict = {}
+
+    def iteration(ts: TrainState, _):
+        key, k_act, k_upd = jax.random.split(ts.key, 3)
+        ts, act_metrics = act(ts.replace(key=key), k_act)
+        ready = replay.can_sample(ts.replay) & (ts.replay.count >= min_rows)
+        skip = lambda ts, k: (ts, jax.tree.map(jnp.zeros_like, template["learn"]))  # noqa: E731
+        ts, learn_metrics = jax.lax.cond(ready, updates_block, skip, ts, k_upd)
+        ts = ts.replace(iteration=ts.iteration + 1)
+        return ts, (act_metrics, learn_metrics, ready.astype(jnp.float32))
+
+    traces = [0]
+
+    def chunk(ts: TrainState) -> tuple[TrainState, dict]:
+        traces[0] += 1
+        template["learn"] = jax.eval_shape(updates_block, ts, ts.key)[1]
+        ts, (act_m, learn_m, ready) = jax.lax.scan(iteration, ts, None, length=config.chunk_iters)
+        n_ready = jnp.maximum(jnp.sum(ready), 1.0)
+        out = {k: jnp.sum(v * ready) / n_ready for k, v in learn_m.items()}
+        out.update({k: jnp.sum(v, 0) for k, v in act_m.items()})
+        out["learner/ready_frac"] = jnp.mean(ready)
+        tasks = jnp.arange(T)
+        dists = nets.embed(ts.params.embedding, tasks)
+        out["embedding/entropy"] = dists.entropy()  # [T]
+        out["embedding/kl"] = jax.vmap(lambda i: jax.vmap(lambda j: _kl(dists, i, j))(tasks))(tasks)  # [T, T]
+        return ts, out
+
+    return Learner(
+        config=config,
+        env=venv,
+        nets=nets,
+        replay=replay,
+        init=jax.jit(init),
+        step=jax.jit(chunk, donate_argnums=(0,) if donate else ()),
+        trace_count=lambda: traces[0],
+    )
+
+
+def _kl(dists, i, j):
+    """KL(p(z|t_i) || p(z|t_j)) from a batched distribution over all tasks."""
+    pick = lambda k: jax.tree.map(lambda x: x[k], dists)  # noqa: E731
+    return pick(i).kl(pick(j))

@@ -1,0 +1,183 @@
+"""Critic (Retrace), actor + embedding (SVG) and inference losses.
+
+`make_loss(nets)` closes over the static pieces and returns one pure
+function whose gradient, taken once with respect to all four networks,
+gives each network exactly the gradient of its own objective: every term
+that belongs to another network's objective enters through
+`jax.lax.stop_gradient` (tested in tests/test_losses.py).
+
+Index convention (DESIGN "Learning"): a sampled window holds H history rows,
+then rows s_0..s_N. Transition t = 0..N-1 leaves s_t; its reward and
+discount are r_{t+1}, γ_{t+1} in `retrace_targets`' convention.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from skill_mjx import networks as nw
+from skill_mjx.embeddings import EmbeddingSpec
+from skill_mjx.replay import Transition
+from skill_mjx.retrace import retrace_targets
+
+
+@struct.dataclass
+class Params:
+    policy: Any
+    q: Any
+    inference: Any
+    embedding: Any
+
+
+@struct.dataclass
+class HParams:
+    """Settings a sweep varies: traced, so `jit(vmap(train))` is one program."""
+
+    alpha1: jax.Array  # weight of H[p(z|t)] (Eq. 3, 5)
+    alpha2: jax.Array  # weight of log q(z|a,s^H) in the reward (Eq. 3)
+    alpha3: jax.Array  # weight of H[π(a|s,z)] (Eq. 3)
+    lr_policy: jax.Array  # Adam step of policy and embedding
+    lr_q: jax.Array
+    lr_inference: jax.Array
+    tau: jax.Array  # Polyak rate of the target Q
+
+
+@dataclasses.dataclass(frozen=True)
+class Networks:
+    """Static modules and settings shared by acting and learning."""
+
+    policy: nw.Policy
+    q: nw.QNetwork
+    inference: nw.Inference
+    embedding: nw.Embedding
+    spec: EmbeddingSpec
+    num_tasks: int
+    seq_len: int  # N
+    history: int  # H
+    gamma: float
+    retrace_lambda: float
+    trace_z_ratio: str  # "per_draw" | "every_step"
+
+    def embed(self, params, task):
+        """p(z|t) for integer task ids of any shape."""
+        onehot = jax.nn.one_hot(task, self.num_tasks)
+        return self.spec.make(self.embedding.apply(params, onehot))
+
+    def q_value(self, params, obs, action, z, task):
+        return self.q.apply(params, obs, action, z, jax.nn.one_hot(task, self.num_tasks))
+
+    def infer(self, params, segment, action):
+        return self.spec.make(self.inference.apply(params, segment, action))
+
+
+def segments(obs: jax.Array, ep_step: jax.Array, history: int, seq_len: int) -> jax.Array:
+    """Inference segments s^H_t = [s_{t-H}, …, s_t] for t = 0..N-1 of one window.
+
+    obs: [W, obs] normalised window; ep_step: [W] step within the episode.
+    Returns [N, H+1, obs]; states before the episode's first are padded with it.
+    """
+    rows = history + jnp.arange(seq_len)  # [N]
+    back = jnp.arange(history, -1, -1)  # [H+1]: H, …, 0
+    idx = rows[:, None] - jnp.minimum(back[None, :], ep_step[rows][:, None])
+    return obs[idx]
+
+
+def sequence_mask(win: Transition, history: int, seq_len: int) -> jax.Array:
+    """[B, N] 1 for transitions of the episode that s_0 belongs to, 0 after its end.
+
+    m_0 = valid_0;  m_t = m_{t-1} · (1 − boundary_{t-1}) · valid_t.
+    """
+    cur = slice(history, history + seq_len)
+    valid, boundary = win.valid[:, cur], win.boundary[:, cur]
+    carry = jnp.concatenate([jnp.ones_like(boundary[:, :1]), 1.0 - boundary[:, :-1]], axis=1)
+    return jnp.cumprod(carry * valid, axis=1)
+
+
+def _masked_mean(x, mask):
+    return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
+
+
+def make_loss(nets: Networks):
+    """Returns ``loss(params, target_q, norm, win, hp, key) -> (total, metrics)``.
+
+    win: a replay window, leaves [B, H+N+1, ...]; norm: `RunningStats`.
+    """
+    H, N = nets.history, nets.seq_len
+    cur = slice(H, H + N)
+    sg = jax.lax.stop_gradient
+
+    def loss(params: Params, target_q, norm: nw.RunningStats, win: Transition, hp: HParams, key):
+        k_ent, k_zv, k_av, k_actor_z, k_actor_a = jax.random.split(key, 5)
+        obs_all = norm.normalize(win.obs)  # [B, W, obs]
+        obs = obs_all[:, cur]  # [B, N, obs] s_0..s_{N-1}
+        next_obs = norm.normalize(win.next_obs[:, cur])  # [B, N, obs] s_1..s_N
+        act, act_raw = win.action[:, cur], win.action_raw[:, cur]  # [B, N, A]
+        z, task = win.z[:, cur], win.task[:, cur]  # [B, N, d], [B, N]
+        mask = sequence_mask(win, H, N)  # [B, N]
+        seg = jax.vmap(lambda o, e: segments(o, e, H, N))(obs_all, win.ep_step)  # [B, N, H+1, obs]
+        p_sg = jax.tree.map(sg, params)
+
+        # --- critic: Retrace on entropy-augmented rewards (Eq. 3, 4, 7) ---------------
+        # r̂ = r + α2·log q(z|a,s^H) + α3·H[π(·|s,z)], current networks, no gradient.
+        log_q = nets.infer(p_sg.inference, seg, act).log_prob(z)  # [B, N]
+        mean, log_std = nets.policy.apply(p_sg.policy, obs, z)
+        _, _, logp_fresh = nw.tanh_gaussian_sample(k_ent, mean, log_std)
+        r_hat = win.reward[:, cur] + hp.alpha2 * log_q - hp.alpha3 * logp_fresh  # [B, N]
+
+        # V(s_{t+1}) = E_{a~π} Q'(s_{t+1}, a; z, t); where z is redrawn at s_{t+1}
+        # (within the episode) the expectation is also over z ~ p(z|t).
+        z_next_drawn = win.z_drawn[:, H + 1 : H + N + 1] * (1.0 - win.boundary[:, cur])  # [B, N]
+        z_fresh = nets.embed(p_sg.embedding, task).sample(k_zv)
+        z_v = jnp.where(z_next_drawn[..., None] > 0, z_fresh, z)
+        mean_n, log_std_n = nets.policy.apply(p_sg.policy, next_obs, z_v)
+        a_n, _, _ = nw.tanh_gaussian_sample(k_av, mean_n, log_std_n)
+        v_next = nets.q_value(target_q, next_obs, a_n, z_v, task)  # [B, N]
+        q_target_sa = nets.q_value(target_q, obs, act, z, task)  # [B, N]
+
+        # Trace weights c_t (t = 1..N-1): π/b for the action, p/b for z once per draw.
+        log_pi = nw.tanh_gaussian_log_prob(act_raw, mean, log_std)
+        log_pz = nets.embed(p_sg.embedding, task).log_prob(z)
+        z_weight = win.z_drawn[:, cur] if nets.trace_z_ratio == "per_draw" else 1.0
+        log_rho = log_pi - win.logb_a[:, cur] + z_weight * (log_pz - win.logb_z[:, cur])
+        cut = (win.boundary[:, H : H + N - 1] > 0) | (win.valid[:, H + 1 : H + N] < 1)
+        log_rho = jnp.where(cut, -jnp.inf, log_rho[:, 1:])  # [B, N-1]
+        discount = nets.gamma * (1.0 - win.terminal[:, cur])
+        targets = jax.vmap(retrace_targets, in_axes=(0, 0, 0, 0, 0, None))(
+            q_target_sa[:, 1:], v_next, r_hat, discount, log_rho, nets.retrace_lambda
+        )
+        q_online = nets.q_value(params.q, obs, act, z, task)
+        critic = _masked_mean((q_online - sg(targets)) ** 2, mask)
+
+        # --- actor + embedding: SVG of Q + α3·H[π] + α1·H[p(z|t)] (Eq. 5, 14, 15) ------
+        emb = nets.embed(params.embedding, task)
+        z_new = emb.sample(k_actor_z)  # reparameterised, gradient reaches φ
+        mean_a, log_std_a = nets.policy.apply(params.policy, obs, z_new)
+        a_new, _, logp_new = nw.tanh_gaussian_sample(k_actor_a, mean_a, log_std_a)
+        q_new = nets.q_value(p_sg.q, obs, a_new, z_new, task)
+        objective = q_new - hp.alpha3 * logp_new + hp.alpha1 * emb.entropy()
+        actor = -_masked_mean(objective, mask)
+
+        # --- inference: maximise log q(z|a, s^H) on replayed segments (Eq. 6) ----------
+        inference = -_masked_mean(nets.infer(params.inference, seg, act).log_prob(z), mask)
+
+        total = critic + actor + inference
+        metrics = {
+            "loss/critic": critic,
+            "loss/actor": actor,
+            "loss/inference": inference,
+            "q/online": _masked_mean(q_online, mask),
+            "q/target": _masked_mean(targets, mask),
+            "entropy/policy": -_masked_mean(logp_fresh, mask),
+            "entropy/embedding": _masked_mean(emb.entropy(), mask),
+            "inference/log_q": _masked_mean(log_q, mask),
+            "trace/c_mean": jnp.mean(jnp.minimum(1.0, jnp.exp(log_rho))),
+            "replay/mask_frac": jnp.mean(mask),
+        }
+        return total, metrics
+
+    return loss

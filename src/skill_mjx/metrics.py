@@ -1,0 +1,83 @@
+"""Metrics on the host: JSONL and CSV files in the run folder, and a progress line."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def to_python(value: Any) -> Any:
+    """numpy / jax scalars and arrays -> JSON-able Python values (NaN -> None)."""
+    if isinstance(value, dict):
+        return {k: to_python(v) for k, v in value.items()}
+    arr = np.asarray(value)
+    if arr.ndim == 0:
+        v = arr.item()
+        return None if isinstance(v, float) and not math.isfinite(v) else v
+    return [to_python(x) for x in arr]
+
+
+def flatten(record: dict[str, Any]) -> dict[str, Any]:
+    """{'success': [0.1, 0.2]} -> {'success/0': 0.1, 'success/1': 0.2} for CSV columns."""
+    out = {}
+    for k, v in record.items():
+        if isinstance(v, list):
+            for i, x in enumerate(v):
+                out.update(flatten({f"{k}/{i}": x}))
+        else:
+            out[k] = v
+    return out
+
+
+class MetricsWriter:
+    """Appends one record per call to ``<name>.jsonl`` and ``<name>.csv``."""
+
+    def __init__(self, run_dir: Path, name: str = "metrics"):
+        self.jsonl = Path(run_dir) / f"{name}.jsonl"
+        self.csv = Path(run_dir) / f"{name}.csv"
+        self._columns: list[str] | None = None
+
+    def write(self, record: dict[str, Any]) -> None:
+        record = to_python(record)
+        with self.jsonl.open("a") as f:
+            f.write(json.dumps(record) + "\n")
+        flat = flatten(record)
+        if self._columns is None:
+            self._columns = list(flat)
+            with self.csv.open("w", newline="") as f:
+                csv.DictWriter(f, self._columns).writeheader()
+        with self.csv.open("a", newline="") as f:
+            csv.DictWriter(f, self._columns, extrasaction="ignore").writerow(flat)
+
+
+def read_jsonl(path: Path) -> list[dict[str, Any]]:
+    with Path(path).open() as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+class Progress:
+    """One line per report: steps, env steps/s, return and success per task."""
+
+    def __init__(self, total_steps: int, task_names: tuple[str, ...], stream=sys.stdout):
+        self.total = total_steps
+        self.names = task_names
+        self.stream = stream
+        self.start = time.perf_counter()
+
+    def report(self, steps: int, sps: float, ret, succ, extra: str = "") -> None:
+        pct = 100.0 * steps / max(self.total, 1)
+        fmt = lambda xs: " ".join(f"{n}={x:.2f}" if x is not None else f"{n}=-" for n, x in zip(self.names, xs))  # noqa: E731
+        line = (
+            f"[{pct:5.1f}%] steps {steps:,}/{self.total:,} | {sps:,.0f} env steps/s | "
+            f"return {fmt(ret)} | success {fmt(succ)}"
+        )
+        if extra:
+            line += f" | {extra}"
+        print(line, file=self.stream, flush=True)

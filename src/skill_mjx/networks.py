@@ -1,0 +1,135 @@
+"""Flax modules of the method (defaults from the paper's Table 1) and the
+squashed-Gaussian policy distribution.
+
+* embedding p_φ(z|t): a linear map from the one-hot task id to the
+  embedding's distribution parameters (A.7.2);
+* policy π_θ(a|s,z): MLP 100-100, ELU, Gaussian mean and log-std, squashed by
+  tanh into [-1, 1] (the env scales to actuator limits);
+* Q_ϕ(s,a;z,t): MLP 200-200, ELU, scalar;
+* inference q_ψ(z|a,s^H): MLP 100-100, ELU, over the flattened segment of H+1
+  states and the action, to the embedding class's parameters.
+Observation normalisation (running mean/var) is a separate piece of the
+networks' state, `RunningStats`, applied before every network.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+POLICY_LOG_STD_MIN, POLICY_LOG_STD_MAX = -5.0, 2.0
+
+
+class MLP(nn.Module):
+    hidden: Sequence[int]
+    out: int
+    final_scale: float = 1.0
+
+    @nn.compact
+    def __call__(self, x):
+        for h in self.hidden:
+            x = nn.elu(nn.Dense(h)(x))
+        init = nn.initializers.variance_scaling(self.final_scale, "fan_in", "uniform")
+        return nn.Dense(self.out, kernel_init=init)(x)
+
+
+class Policy(nn.Module):
+    """π(a|s,z) -> (mean, log_std) of the pre-tanh Gaussian."""
+
+    hidden: Sequence[int]
+    action_size: int
+
+    @nn.compact
+    def __call__(self, obs, z):
+        out = MLP(self.hidden, 2 * self.action_size, final_scale=0.01)(jnp.concatenate([obs, z], -1))
+        mean, log_std = jnp.split(out, 2, axis=-1)
+        return mean, jnp.clip(log_std, POLICY_LOG_STD_MIN, POLICY_LOG_STD_MAX)
+
+
+class QNetwork(nn.Module):
+    """Q(s,a;z,t) -> scalar."""
+
+    hidden: Sequence[int]
+
+    @nn.compact
+    def __call__(self, obs, action, z, task_onehot):
+        x = jnp.concatenate([obs, action, z, task_onehot], -1)
+        return MLP(self.hidden, 1)(x)[..., 0]
+
+
+class Inference(nn.Module):
+    """q(z|a, s^H): segment [..., H+1, obs] and action -> embedding params."""
+
+    hidden: Sequence[int]
+    params_size: int
+
+    @nn.compact
+    def __call__(self, segment, action):
+        flat = segment.reshape(segment.shape[:-2] + (-1,))
+        return MLP(self.hidden, self.params_size)(jnp.concatenate([flat, action], -1))
+
+
+class Embedding(nn.Module):
+    """p(z|t): linear map from the one-hot task id to embedding params."""
+
+    params_size: int
+
+    @nn.compact
+    def __call__(self, task_onehot):
+        return nn.Dense(self.params_size, kernel_init=nn.initializers.normal(0.1))(task_onehot)
+
+
+# --- squashed Gaussian ---------------------------------------------------------------
+
+
+def _log_det_tanh(u: jax.Array) -> jax.Array:
+    """log(1 - tanh(u)^2), stably: 2·(log 2 − u − softplus(−2u))."""
+    return 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))
+
+
+def gaussian_log_prob(u, mean, log_std):
+    z = (u - mean) * jnp.exp(-log_std)
+    return jnp.sum(-0.5 * z**2 - log_std - 0.5 * jnp.log(2.0 * jnp.pi), axis=-1)
+
+
+def tanh_gaussian_sample(key, mean, log_std):
+    """Reparameterised a = tanh(mean + std·ε); returns (a, u, log π(a))."""
+    u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape, mean.dtype)
+    logp = gaussian_log_prob(u, mean, log_std) - jnp.sum(_log_det_tanh(u), axis=-1)
+    return jnp.tanh(u), u, logp
+
+
+def tanh_gaussian_log_prob(u, mean, log_std):
+    """log π(a) of a = tanh(u), from the stored pre-tanh u (no atanh needed)."""
+    return gaussian_log_prob(u, mean, log_std) - jnp.sum(_log_det_tanh(u), axis=-1)
+
+
+# --- observation normalisation --------------------------------------------------------
+
+
+@struct.dataclass
+class RunningStats:
+    mean: jax.Array
+    var: jax.Array
+    count: jax.Array
+
+    @classmethod
+    def create(cls, size: int) -> "RunningStats":
+        return cls(jnp.zeros(size), jnp.ones(size), jnp.zeros(()))
+
+    def update(self, x: jax.Array) -> "RunningStats":
+        """Merge a batch x [n, size] (Chan et al. parallel variance)."""
+        n = x.shape[0]
+        b_mean, b_var = jnp.mean(x, 0), jnp.var(x, 0)
+        total = self.count + n
+        delta = b_mean - self.mean
+        mean = self.mean + delta * n / total
+        m2 = self.var * self.count + b_var * n + delta**2 * self.count * n / total
+        return RunningStats(mean, m2 / total, total)
+
+    def normalize(self, x: jax.Array) -> jax.Array:
+        return jnp.clip((x - self.mean) / jnp.sqrt(self.var + 1e-4), -10.0, 10.0)

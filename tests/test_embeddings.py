@@ -1,0 +1,95 @@
+"""Embedding distributions against Monte-Carlo estimates and closed forms."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import integrate
+
+from skill_mjx.embeddings import EmbeddingSpec, Gaussian, RelaxedBernoulli
+
+N_MC = 200_000
+
+
+def _gauss(seed=0, d=3):
+    k1, k2 = jax.random.split(jax.random.PRNGKey(seed))
+    return Gaussian(jax.random.normal(k1, (d,)), 0.3 * jax.random.normal(k2, (d,)))
+
+
+def test_gaussian_entropy_and_kl_match_monte_carlo():
+    p, q = _gauss(0), _gauss(1)
+    z = jax.vmap(p.sample)(jax.random.split(jax.random.PRNGKey(2), N_MC))
+    mc_entropy = -jnp.mean(p.log_prob(z))
+    mc_kl = jnp.mean(p.log_prob(z) - q.log_prob(z))
+    np.testing.assert_allclose(p.entropy(), mc_entropy, atol=0.02)
+    np.testing.assert_allclose(p.kl(q), mc_kl, atol=0.03)
+    np.testing.assert_allclose(p.kl(p), 0.0, atol=1e-6)
+
+
+def test_gaussian_log_prob_closed_form():
+    p = Gaussian(jnp.array([0.5, -1.0]), jnp.log(jnp.array([2.0, 0.5])))
+    z = jnp.array([1.0, 0.0])
+    expected = sum(-0.5 * ((zi - m) / s) ** 2 - np.log(s) - 0.5 * np.log(2 * np.pi) for zi, m, s in zip([1.0, 0.0], [0.5, -1.0], [2.0, 0.5]))
+    np.testing.assert_allclose(p.log_prob(z), expected, rtol=1e-6)
+
+
+def test_bernoulli_entropy_and_kl_closed_form_vs_monte_carlo():
+    p = RelaxedBernoulli(jnp.array([0.3, -1.2, 2.0]), 0.5)
+    q = RelaxedBernoulli(jnp.array([-0.4, 0.1, 1.0]), 0.5)
+    probs_p, probs_q = jax.nn.sigmoid(p.logits), jax.nn.sigmoid(q.logits)
+    bits = jax.random.bernoulli(jax.random.PRNGKey(0), probs_p, (N_MC, 3)).astype(jnp.float32)
+    logp = jnp.sum(bits * jnp.log(probs_p) + (1 - bits) * jnp.log1p(-probs_p), -1)
+    logq = jnp.sum(bits * jnp.log(probs_q) + (1 - bits) * jnp.log1p(-probs_q), -1)
+    np.testing.assert_allclose(p.entropy(), -jnp.mean(logp), atol=0.01)
+    np.testing.assert_allclose(p.kl(q), jnp.mean(logp - logq), atol=0.01)
+
+
+def test_relaxed_density_integrates_to_one_and_matches_samples():
+    logit, tau = 0.7, 0.5
+    p = RelaxedBernoulli(jnp.array([logit]), tau)
+    dens = lambda y: float(jnp.exp(p.log_prob(jnp.array([y]))))  # noqa: E731
+    # integrate in logit space (the density has integrable singularities at 0 and 1)
+    sig = lambda x: 1.0 / (1.0 + np.exp(-x))  # noqa: E731
+    # logit(y) is Logistic(logit/τ, 1/τ): its mass on [-10, 10] in closed form
+    total, _ = integrate.quad(lambda x: dens(sig(x)) * sig(x) * (1 - sig(x)), -10.0, 10.0, limit=200)
+    expected = sig((10.0 - logit / tau) * tau) - sig((-10.0 - logit / tau) * tau)
+    np.testing.assert_allclose(total, expected, rtol=1e-4)
+    # the sampler follows the density: P(y < 0.5) = P(Bernoulli = 0) for the binary Concrete
+    y = jax.vmap(p.sample)(jax.random.split(jax.random.PRNGKey(1), N_MC))
+    mass_below, _ = integrate.quad(dens, 0.0, 0.5, limit=200)
+    np.testing.assert_allclose(jnp.mean(y < 0.5), mass_below, atol=0.005)
+    np.testing.assert_allclose(mass_below, 1 - jax.nn.sigmoid(logit), atol=1e-3)
+
+
+def test_concrete_samples_in_unit_interval_and_sharpen_with_lower_temperature():
+    logits = jnp.zeros((3,))
+    keys = jax.random.split(jax.random.PRNGKey(0), 20_000)
+    dist_to_binary = []
+    for tau in (2.0, 0.5, 0.1):
+        y = jax.vmap(RelaxedBernoulli(logits, tau).sample)(keys)
+        assert bool(jnp.all((y > 0) & (y < 1)))
+        dist_to_binary.append(float(jnp.mean(jnp.minimum(y, 1 - y))))
+    assert dist_to_binary[0] > dist_to_binary[1] > dist_to_binary[2]
+    assert dist_to_binary[2] < 0.05
+
+
+@pytest.mark.parametrize("kind", ["gaussian", "bernoulli"])
+def test_reparameterised_gradients_finite_and_nonzero(kind):
+    spec = EmbeddingSpec(kind, 3, 0.5)
+    params = jnp.linspace(-0.5, 0.5, spec.params_size)
+    target = jnp.array([0.9, 0.1, 0.6])
+
+    def f(params):
+        z = jax.vmap(spec.make(params).sample)(jax.random.split(jax.random.PRNGKey(0), 256))
+        return jnp.mean((z - target) ** 2) - 0.1 * spec.make(params).entropy()
+
+    g = jax.grad(f)(params)
+    assert bool(jnp.all(jnp.isfinite(g)))
+    assert bool(jnp.all(jnp.abs(g) > 0))
+
+
+def test_spec_rejects_bad_values():
+    with pytest.raises(ValueError, match="unknown embedding kind"):
+        EmbeddingSpec("categorical", 3)
+    with pytest.raises(ValueError, match="temperature"):
+        EmbeddingSpec("bernoulli", 3, 0.0)
