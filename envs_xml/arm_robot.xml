@@ -60,9 +60,8 @@
 
     <!-- gravcomp: the arm's weight is compensated as in Kinova's torque mode, so
          torques act on top of a weightless arm. -->
-    <body name="b_base" gravcomp="1">
-      <geom name="base" type="cylinder" size="0.045 0.078" pos="0 0 0.078" mass="0.718"/>
-      <body name="b_1" pos="0 0 0.15675" quat="0 0 1 0" gravcomp="1">
+    <geom name="base" type="cylinder" size="0.045 0.078" pos="0 0 0.078"/>
+    <body name="b_1" pos="0 0 0.15675" quat="0 0 1 0" gravcomp="1">
         <joint name="joint_1" class="large_joint"/>
         <geom name="link_1" type="capsule" fromto="0 0 0 0 0 -0.11875" size="0.042" mass="0.643"/>
         <body name="b_2" pos="0 0.0016 -0.11875" quat="0 0 -0.707107 0.707107" gravcomp="1">
@@ -89,32 +88,25 @@
                         childclass="finger" gravcomp="1">
                     <joint name="finger_1"/>
                     <geom name="prox_1" fromto="0 0 0 0.044 -0.003 0" size="0.011" mass="0.0255"/>
-                    <body name="b_tip_1" pos="0.044 -0.003 0" gravcomp="1">
-                      <geom name="tip_1" fromto="0 0 0 0.045 -0.010 0" size="0.009" mass="0.0133"/>
-                    </body>
+                    <geom name="tip_1" fromto="0.044 -0.003 0 0.089 -0.013 0" size="0.009" mass="0.0133"/>
                   </body>
                   <body name="b_finger_2" pos="-0.02226 -0.02707 -0.11482" quat="0.601679 -0.254671 0.659653 -0.37146"
                         childclass="finger" gravcomp="1">
                     <joint name="finger_2"/>
                     <geom name="prox_2" fromto="0 0 0 0.044 -0.003 0" size="0.011" mass="0.0255"/>
-                    <body name="b_tip_2" pos="0.044 -0.003 0" gravcomp="1">
-                      <geom name="tip_2" fromto="0 0 0 0.045 -0.010 0" size="0.009" mass="0.0133"/>
-                    </body>
+                    <geom name="tip_2" fromto="0.044 -0.003 0 0.089 -0.013 0" size="0.009" mass="0.0133"/>
                   </body>
                   <body name="b_finger_3" pos="0.02226 -0.02707 -0.11482" quat="0.659653 -0.37146 0.601679 -0.254671"
                         childclass="finger" gravcomp="1">
                     <joint name="finger_3"/>
                     <geom name="prox_3" fromto="0 0 0 0.044 -0.003 0" size="0.011" mass="0.0255"/>
-                    <body name="b_tip_3" pos="0.044 -0.003 0" gravcomp="1">
-                      <geom name="tip_3" fromto="0 0 0 0.045 -0.010 0" size="0.009" mass="0.0133"/>
-                    </body>
+                    <geom name="tip_3" fromto="0.044 -0.003 0 0.089 -0.013 0" size="0.009" mass="0.0133"/>
                   </body>
                 </body>
               </body>
             </body>
           </body>
         </body>
-      </body>
     </body>
 
     <!-- the block: a 5 cm cube on a free joint (qpos 9..15, qvel 9..14) -->

@@ -29,7 +29,7 @@ class Config:
     seed: int = 0
     total_env_steps: int = 200_000
     # embedding (Table 1: 3-D Gaussian; Bernoulli: 3 bits, Concrete temperature 0.5)
-    embedding: str = "gaussian"
+    embedding: str = "gaussian"  # bernoulli; taskid / none for the transfer baselines
     latent_dim: int = 3
     temperature: float = 0.5
     z_period: int = 0  # steps z is held; 0 = the whole episode
@@ -84,7 +84,7 @@ class Config:
 FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 _HINTS = typing.get_type_hints(Config)
 _CHOICES = {
-    "embedding": ("gaussian", "bernoulli"),
+    "embedding": ("gaussian", "bernoulli", "taskid", "none"),
     "trace_z_ratio": ("per_draw", "every_step"),
     "target_update": ("polyak", "copy"),
 }

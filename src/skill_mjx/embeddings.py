@@ -5,6 +5,8 @@ Two classes share one small interface (``sample``, ``log_prob``,
 
 * ``gaussian``: diagonal Gaussian over distrax, params = [mean, log_std]
   (2·dim); samples are reparameterised (paper A.5.1, ε_z ~ N(0, I)).
+* ``taskid`` / ``none``: the baselines' deterministic z (one-hot task id,
+  or nothing), as a `Constant`.
 * ``bernoulli``: a multivariate Bernoulli of ``dim`` bits through its
   Concrete (binary Gumbel-softmax) relaxation (Maddison et al. 2017), params
   = logits (dim). Samples y = sigmoid((l + L)/τ), L ~ Logistic(0, 1), lie in
@@ -23,7 +25,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-KINDS = ("gaussian", "bernoulli")
+KINDS = ("gaussian", "bernoulli", "taskid", "none")
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 _EPS = 1e-6
 
@@ -33,6 +35,8 @@ def params_size(kind: str, dim: int) -> int:
         return 2 * dim
     if kind == "bernoulli":
         return dim
+    if kind in ("taskid", "none"):
+        return 0
     raise ValueError(f"unknown embedding kind {kind!r}; choose one of {KINDS}")
 
 
@@ -97,6 +101,32 @@ class RelaxedBernoulli:
         return (self.logits > 0).astype(self.logits.dtype)
 
 
+@struct.dataclass
+class Constant:
+    """A point mass at `value`: the ``taskid`` baseline (z = one-hot t) and ``none`` (no z).
+
+    It has no density to speak of: log-probs, entropies and KLs are 0, so the
+    embedding and inference terms of the objective vanish.
+    """
+
+    value: jax.Array  # [..., d]
+
+    def sample(self, key: jax.Array) -> jax.Array:
+        return self.value
+
+    def log_prob(self, z: jax.Array) -> jax.Array:
+        return jnp.zeros(z.shape[:-1], z.dtype)
+
+    def entropy(self) -> jax.Array:
+        return jnp.zeros(self.value.shape[:-1], self.value.dtype)
+
+    def kl(self, other: "Constant") -> jax.Array:
+        return jnp.zeros(self.value.shape[:-1], self.value.dtype)
+
+    def mode(self) -> jax.Array:
+        return self.value
+
+
 @dataclasses.dataclass(frozen=True)
 class EmbeddingSpec:
     """Static description of an embedding class: kind, dimension, temperature."""
@@ -107,7 +137,7 @@ class EmbeddingSpec:
 
     def __post_init__(self):
         params_size(self.kind, self.dim)
-        if self.dim <= 0:
+        if self.dim <= 0 and self.kind != "none":
             raise ValueError(f"latent_dim must be positive, got {self.dim}")
         if not self.temperature > 0:
             raise ValueError(f"temperature must be positive, got {self.temperature}")
@@ -116,8 +146,15 @@ class EmbeddingSpec:
     def params_size(self) -> int:
         return params_size(self.kind, self.dim)
 
+    @property
+    def learned(self) -> bool:
+        """Whether p(z|t) has parameters (False for the taskid and none baselines)."""
+        return self.kind in ("gaussian", "bernoulli")
+
     def make(self, params: jax.Array):
         """Distribution from raw network outputs [..., params_size]."""
+        if not self.learned:
+            raise ValueError(f"embedding {self.kind!r} has no parameters; use Networks.embed")
         if self.kind == "gaussian":
             mean, log_std = jnp.split(params, 2, axis=-1)
             return Gaussian(mean, jnp.clip(log_std, LOG_STD_MIN, LOG_STD_MAX))

@@ -59,7 +59,8 @@ def hparams_from(config: Config) -> HParams:
 
 
 def make_networks(config: Config, env) -> Networks:
-    spec = EmbeddingSpec(config.embedding, config.latent_dim, config.temperature)
+    dim = {"taskid": env.num_tasks, "none": 0}.get(config.embedding, config.latent_dim)
+    spec = EmbeddingSpec(config.embedding, dim, config.temperature)
     return Networks(
         policy=nw.Policy(config.policy_hidden, env.action_size),
         q=nw.QNetwork(config.q_hidden),
@@ -119,7 +120,7 @@ def make_train_step(config: Config, env, donate: bool = True) -> Learner:
         raise ConfigError(str(e)) from e
     loss_fn = make_loss(nets)
     opt = _optimizer(config.max_grad_norm)
-    E, T, d = config.num_envs, env.num_tasks, config.latent_dim
+    E, T, d = config.num_envs, env.num_tasks, nets.z_dim
     min_rows = max(replay.window, -(-config.learning_starts // E))
 
     def init(key: jax.Array, hp: HParams) -> TrainState:

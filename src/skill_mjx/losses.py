@@ -21,7 +21,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from skill_mjx import networks as nw
-from skill_mjx.embeddings import EmbeddingSpec
+from skill_mjx.embeddings import Constant, EmbeddingSpec
 from skill_mjx.replay import Transition
 from skill_mjx.retrace import retrace_targets
 
@@ -63,16 +63,27 @@ class Networks:
     retrace_lambda: float
     trace_z_ratio: str  # "per_draw" | "every_step"
 
+    @property
+    def z_dim(self) -> int:
+        return self.spec.dim
+
     def embed(self, params, task):
         """p(z|t) for integer task ids of any shape."""
         onehot = jax.nn.one_hot(task, self.num_tasks)
+        if self.spec.kind == "taskid":
+            return Constant(onehot)
+        if self.spec.kind == "none":
+            return Constant(jnp.zeros(onehot.shape[:-1] + (0,)))
         return self.spec.make(self.embedding.apply(params, onehot))
 
     def q_value(self, params, obs, action, z, task):
         return self.q.apply(params, obs, action, z, jax.nn.one_hot(task, self.num_tasks))
 
     def infer(self, params, segment, action):
-        return self.spec.make(self.inference.apply(params, segment, action))
+        out = self.inference.apply(params, segment, action)
+        if not self.spec.learned:
+            return Constant(jnp.zeros(out.shape[:-1] + (self.z_dim,)))
+        return self.spec.make(out)
 
 
 def segments(obs: jax.Array, ep_step: jax.Array, history: int, seq_len: int) -> jax.Array:

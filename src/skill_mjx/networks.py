@@ -69,6 +69,8 @@ class Inference(nn.Module):
 
     @nn.compact
     def __call__(self, segment, action):
+        if self.params_size == 0:  # taskid / none baselines: nothing to infer
+            return jnp.zeros(action.shape[:-1] + (0,))
         flat = segment.reshape(segment.shape[:-2] + (-1,))
         return MLP(self.hidden, self.params_size)(jnp.concatenate([flat, action], -1))
 
@@ -80,6 +82,8 @@ class Embedding(nn.Module):
 
     @nn.compact
     def __call__(self, task_onehot):
+        if self.params_size == 0:
+            return jnp.zeros(task_onehot.shape[:-1] + (0,))
         return nn.Dense(self.params_size, kernel_init=nn.initializers.normal(0.1))(task_onehot)
 
 

@@ -72,6 +72,8 @@ def _register_builtin() -> None:
 
     for task_name, spec in pointmass.TASKS.items():
         register(task_name, lambda spec=spec: pointmass.PointMass(spec))
+    register("pointmass-sequence", pointmass.PointMassSequence)
+    register_family("pointmass", "pointmass-leftright", "pointmass-sequence")
     for task_name, spec in arm.TASKS.items():
         register(task_name, lambda spec=spec: arm.ArmEnv(spec))
     for family in arm.FAMILY_NAMES:

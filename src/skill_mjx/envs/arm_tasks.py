@@ -220,7 +220,7 @@ class RailPush(Family):
         self.carriage_qpos = int(mj_model.jnt_qposadr[mj_model.joint("carriage").id])
         table = mj_model.geom("table").id
         robot_bodies = {mj_model.body(n).id for n in ("b_1", "b_2", "b_3", "b_4", "b_5", "b_6")}
-        robot_bodies |= {b for b in range(mj_model.nbody) if mj_model.body(b).name.startswith(("b_finger", "b_tip"))}
+        robot_bodies |= {b for b in range(mj_model.nbody) if mj_model.body(b).name.startswith("b_finger")}
         self.is_table = jnp.asarray(np.arange(mj_model.ngeom) == table)
         self.is_robot = jnp.asarray(np.isin(mj_model.geom_bodyid, list(robot_bodies)))
 

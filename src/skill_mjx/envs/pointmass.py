@@ -105,3 +105,43 @@ class PointMass:
             done=jnp.zeros((), jnp.float32),
             metrics={"success": success},
         )
+
+
+class PointMassSequence(PointMass):
+    """Transfer task ``pointmass-sequence``: visit the left goal, then the right one.
+
+    Reward (sparse): 1 for each step inside the right goal after the left goal
+    was visited; ``success`` is 1 on such a step. The phase flag (left goal
+    visited) is an extra only the high-level controller sees
+    (``info['extras']``), so the skills' observation space is unchanged.
+    Episodes last 100 steps.
+    """
+
+    extras_size = 1
+
+    def __init__(self):
+        super().__init__(PointMassTask("pointmass-sequence", ("left-then-right",), ((LEFT,),), episode_length=100))
+        self.right = jnp.asarray(RIGHT)
+        self.left = jnp.asarray(LEFT)
+
+    def _inside(self, pos, centre):
+        return jnp.linalg.norm(pos - centre) < self.goal_radius
+
+    def reset(self, key: jax.Array, task: jax.Array | None = None) -> State:
+        state = super().reset(key, jnp.zeros((), jnp.int32))
+        info = dict(state.info, extras=jnp.zeros((1,), jnp.float32))
+        return state.replace(info=info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        data = physics_step(self.model, state.pipeline_state, jnp.clip(action, -1.0, 1.0), self.spec.substeps)
+        pos = data.qpos[:2]
+        phase = jnp.maximum(state.info["extras"][0], self._inside(pos, self.left).astype(jnp.float32))
+        success = (phase * self._inside(pos, self.right)).astype(jnp.float32)
+        return state.replace(
+            pipeline_state=data,
+            obs=self._obs(data),
+            reward=success,
+            done=jnp.zeros((), jnp.float32),
+            metrics={"success": success},
+            info=dict(state.info, extras=phase[None]),
+        )

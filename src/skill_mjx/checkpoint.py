@@ -1,0 +1,406 @@
+"""Full-state checkpoints: atomic, checksummed, checked against the config.
+
+Layout under ``<run_dir>/checkpoints/``::
+
+    120/                     committed checkpoint (the folder name is the step)
+      arrays/                orbax PyTree checkpoint of the non-empty leaves
+      meta.json              format version, step, config, signature, extra,
+                             leaf paths/shapes/dtypes, file sizes and sha256s,
+                             and the state checksum
+    .tmp-140-<hex>/          a save in progress (or one that died); ignored
+
+Atomicity: a save writes everything into a ``.tmp-*`` folder, fsyncs every
+file and folder, and only then renames it to its step name (one atomic
+``rename`` on a local POSIX file system). A save killed at any moment leaves
+at most a ``.tmp-*`` folder, which is never listed and is removed by the next
+save; committed checkpoints are never touched until the new one is in place.
+
+Integrity: every file under ``arrays/`` is checked against its recorded size
+and sha256 before orbax reads it (a clear message instead of a tensorstore
+error), and the restored leaves are checked against `checksum` (sha256 over
+every leaf's dtype, shape and bytes in tree order).
+
+`latest_valid` and ``restore(step=None)`` skip newer checkpoints that fail
+any check and say so with a `CheckpointWarning` (shown on stderr by default),
+e.g. "checkpoint 120 is corrupt (checksum mismatch); falling back to 100".
+No pickle anywhere: metadata is JSON, arrays are tensorstore/zarr.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+import uuid
+import warnings
+from pathlib import Path
+from typing import Any, Iterator
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import orbax.checkpoint as ocp
+
+from skill_mjx.config import Config
+
+FORMAT_VERSION = 1
+_STEP_RE = re.compile(r"^\d+$")
+_META = "meta.json"
+_ARRAYS = "arrays"
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, unreadable or corrupt; the message names the path and the problem."""
+
+
+class IncompatibleCheckpointError(CheckpointError):
+    """A checkpoint is intact but does not fit this config or target state."""
+
+
+class CheckpointWarning(UserWarning):
+    """A newer checkpoint was skipped in favour of an older valid one."""
+
+
+class _Bad(Exception):
+    """Internal: one checkpoint failed one check. `problem` reads after "checkpoint 120 ..."."""
+
+    def __init__(self, problem: str, incompatible: bool = False):
+        super().__init__(problem)
+        self.problem, self.incompatible = problem, incompatible
+
+
+def signature(config: Config) -> dict[str, Any]:
+    """The config values that fix the state's structure and shapes (must match to restore).
+
+    ``grad_clipping`` is ``max_grad_norm > 0``: clipping adds a state to the optimizer chain.
+    """
+    return {
+        "task": config.task,
+        "embedding": config.embedding,
+        "latent_dim": config.latent_dim,
+        "policy_hidden": list(config.policy_hidden),
+        "q_hidden": list(config.q_hidden),
+        "inference_hidden": list(config.inference_hidden),
+        "num_envs": config.num_envs,
+        "replay_capacity": config.replay_capacity,
+        "seq_len": config.seq_len,
+        "history": config.history,
+        "normalize_obs": config.normalize_obs,
+        "grad_clipping": config.max_grad_norm > 0,
+    }
+
+
+def checkpoint_dir(run_dir: str | os.PathLike) -> Path:
+    return Path(run_dir) / "checkpoints"
+
+
+def list_checkpoints(run_dir: str | os.PathLike) -> list[int]:
+    """Steps of the committed checkpoints, ascending (contents not checked)."""
+    ckdir = checkpoint_dir(run_dir)
+    if not ckdir.is_dir():
+        return []
+    return sorted(int(p.name) for p in ckdir.iterdir() if _STEP_RE.match(p.name) and p.is_dir())
+
+
+# ----------------------------------------------------------------------- saving
+
+
+def _host_leaves(state) -> tuple[list[str], list[np.ndarray]]:
+    """Leaf paths and host copies of the leaves of `state`, in tree order."""
+    flat = jax.tree_util.tree_flatten_with_path(state)[0]
+    paths = [jax.tree_util.keystr(p) for p, _ in flat]
+    leaves = jax.device_get([x for _, x in flat])
+    out = []
+    for path, x in zip(paths, leaves):
+        dtype = getattr(x, "dtype", None)
+        if dtype is not None and jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key):
+            raise ValueError(f"leaf {path} is a typed PRNG key; store jax.random.key_data(key) instead")
+        out.append(np.asarray(x))
+    return paths, out
+
+
+def _checksum(leaves: list[np.ndarray]) -> str:
+    h = hashlib.sha256()
+    for i, x in enumerate(leaves):
+        h.update(f"{i}:{x.dtype.name}:{x.shape};".encode())
+        h.update(np.ascontiguousarray(x).reshape(-1).view(np.uint8).data)
+    return "sha256:" + h.hexdigest()
+
+
+def _file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _fsync_tree(root: Path) -> None:
+    """fsync every file and folder under `root` (and `root` itself), so a rename commits durable data."""
+    for dirpath, _, files in os.walk(root):
+        for name in files:
+            with open(os.path.join(dirpath, name), "rb") as f:
+                os.fsync(f.fileno())
+        _fsync_dir(Path(dirpath))
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _remove(path: Path) -> None:
+    """Delete a folder by first renaming it to a hidden name, so it never looks half-present."""
+    trash = path.parent / f".trash-{path.name}-{uuid.uuid4().hex[:8]}"
+    os.rename(path, trash)
+    shutil.rmtree(trash, ignore_errors=True)
+
+
+def save(run_dir: str | os.PathLike, step: int, state, config: Config, extra: dict | None = None, keep: int = 3) -> Path:
+    """Save the whole pytree `state` as checkpoint `step` (synchronously, atomically); keep the newest `keep`.
+
+    `extra` holds JSON-able host-side values (e.g. the metrics history length).
+    Re-saving an existing step replaces it. Returns the committed folder.
+    """
+    if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 0:
+        raise ValueError(f"step must be a non-negative integer, got {step!r}")
+    if keep < 1:
+        raise ValueError(f"keep must be >= 1, got {keep}")
+    ckdir = checkpoint_dir(run_dir)
+    ckdir.mkdir(parents=True, exist_ok=True)
+    for stale in [*ckdir.glob(".tmp-*"), *ckdir.glob(".trash-*")]:  # folders of saves or deletions that died (single writer per run)
+        shutil.rmtree(stale, ignore_errors=True)
+    paths, leaves = _host_leaves(state)
+    meta = {
+        "format_version": FORMAT_VERSION,
+        "step": int(step),
+        "config": config.to_dict(),
+        "signature": signature(config),
+        "extra": extra or {},
+        "checksum": _checksum(leaves),
+        "leaves": [{"path": p, "shape": list(x.shape), "dtype": x.dtype.name} for p, x in zip(paths, leaves)],
+        "orbax_version": ocp.__version__,
+    }
+    try:
+        json.dumps(meta, allow_nan=False)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"checkpoint metadata is not JSON-able (check `extra`): {e}") from e
+    tmp = ckdir / f".tmp-{int(step)}-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir()
+    try:
+        _write_arrays(tmp / _ARRAYS, {f"leaf{i}": x for i, x in enumerate(leaves) if x.size})
+        meta["files"] = {
+            str(f.relative_to(tmp)): {"size": f.stat().st_size, "sha256": _file_sha256(f)}
+            for f in sorted((tmp / _ARRAYS).rglob("*")) if f.is_file()
+        }
+        (tmp / _META).write_text(json.dumps(meta, indent=1, allow_nan=False))
+        _fsync_tree(tmp)
+        _commit(tmp, ckdir / str(int(step)))
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    steps = list_checkpoints(run_dir)
+    for old in steps[: max(0, len(steps) - keep)]:
+        if old != step:
+            _remove(ckdir / str(old))
+    return ckdir / str(int(step))
+
+
+def _write_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Orbax writes `arrays` (a flat dict; orbax refuses zero-size arrays) to `path`."""
+    ckptr = ocp.PyTreeCheckpointer()
+    try:
+        ckptr.save(path, args=ocp.args.PyTreeSave(arrays))
+    finally:
+        ckptr.close()
+
+
+def _commit(tmp: Path, final: Path) -> None:
+    """Atomically move the finished `tmp` folder to `final` (replacing an old `final`)."""
+    if final.exists():
+        _remove(final)
+    os.rename(tmp, final)
+    _fsync_dir(final.parent)
+
+
+# ---------------------------------------------------------------------- reading
+
+
+def read_meta(run_dir: str | os.PathLike, step: int) -> dict:
+    """The metadata of checkpoint `step`; `CheckpointError` if it is missing or garbled."""
+    path = checkpoint_dir(run_dir) / str(int(step))
+    try:
+        return _read_meta(path)
+    except _Bad as e:
+        raise CheckpointError(f"checkpoint {step} at {path} {e.problem}") from e
+
+
+def _read_meta(path: Path) -> dict:
+    if not path.is_dir():
+        raise _Bad("does not exist")
+    try:
+        meta = json.loads((path / _META).read_text())
+    except FileNotFoundError as e:
+        raise _Bad(f"is missing its metadata file {_META}") from e
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise _Bad(f"has unreadable metadata ({_META}: {e})") from e
+    if not isinstance(meta, dict):
+        raise _Bad(f"has malformed metadata ({_META} holds a {type(meta).__name__}, not an object)")
+    return meta
+
+
+_REQUIRED = {"step": int, "signature": dict, "checksum": str, "leaves": list, "files": dict}
+
+
+def _check_meta(path: Path, meta: dict, config: Config | None) -> None:
+    """Format version, then the metadata's own shape, then the step, then the signature against `config`."""
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise _Bad(f"has format version {meta.get('format_version')!r}; this code reads version {FORMAT_VERSION}")
+    bad = [k for k, t in _REQUIRED.items() if not isinstance(meta.get(k), t)]
+    if bad:
+        raise _Bad(f"has malformed metadata ({_META} lacks a valid {', '.join(bad)})")
+    if any(Path(rel).is_absolute() or ".." in Path(rel).parts for rel in meta["files"]):
+        raise _Bad(f"has malformed metadata ({_META} names a file outside the checkpoint)")
+    if str(meta["step"]) != path.name:
+        raise _Bad(f"is corrupt (metadata says step {meta['step']!r})")
+    if config is not None:
+        ours, theirs = signature(config), meta["signature"]
+        diffs = [
+            f"{k}={theirs.get(k, '<unset>')!r}, config has {ours.get(k, '<unset>')!r}"
+            for k in sorted(set(ours) | set(theirs)) if ours.get(k) != theirs.get(k)
+        ]
+        if diffs:
+            raise _Bad("was trained with " + "; ".join(diffs), incompatible=True)
+
+
+def _check_target(meta: dict, target) -> None:
+    """The target's leaf paths, shapes and dtypes must equal the saved ones."""
+    flat = jax.tree_util.tree_flatten_with_path(target)[0]
+    want = {jax.tree_util.keystr(p): x for p, x in flat}
+    have = {leaf["path"]: leaf for leaf in meta["leaves"]}
+    if list(want) != list(have):
+        missing, extra = [p for p in want if p not in have], [p for p in have if p not in want]
+        parts = [f"lacks {', '.join(missing[:3])}" if missing else "", f"has extra {', '.join(extra[:3])}" if extra else ""]
+        detail = "; ".join(p for p in parts if p) or "has the same leaves in another order"
+        raise _Bad(f"does not match the target state's structure (checkpoint {detail})", incompatible=True)
+    for p, x in want.items():
+        dtype = getattr(x, "dtype", None)
+        shape, dtype = tuple(np.shape(x)), jnp.dtype(np.asarray(x).dtype if dtype is None else dtype).name
+        saved = have[p]
+        if tuple(saved["shape"]) != shape or saved["dtype"] != dtype:
+            raise _Bad(
+                f"does not match the target state: leaf {p} is {saved['dtype']}{saved['shape']} in the checkpoint, "
+                f"{dtype}{list(shape)} in the target",
+                incompatible=True,
+            )
+
+
+def _check_files(path: Path, meta: dict) -> None:
+    for rel, want in meta["files"].items():
+        f = path / rel
+        if not f.is_file():
+            raise _Bad(f"is corrupt (array file {rel} is missing)")
+        size = f.stat().st_size
+        if size != want["size"]:
+            raise _Bad(f"is corrupt (array file {rel} is {size} bytes, {want['size']} were written)")
+        if _file_sha256(f) != want["sha256"]:
+            raise _Bad(f"is corrupt (array file {rel} fails its checksum)")
+
+
+def _read_leaves(path: Path, meta: dict) -> list[np.ndarray]:
+    """All leaves of the checkpoint as numpy arrays, after every integrity check."""
+    _check_files(path, meta)
+    specs = [(tuple(leaf["shape"]), jnp.dtype(leaf["dtype"])) for leaf in meta["leaves"]]
+    names = [f"leaf{i}" for i, (shape, _) in enumerate(specs) if int(np.prod(shape))]
+    arrays: dict = {}
+    if names:
+        ckptr = ocp.PyTreeCheckpointer()
+        try:
+            restore_args = {n: ocp.RestoreArgs(restore_type=np.ndarray) for n in names}
+            arrays = ckptr.restore(path / _ARRAYS, args=ocp.args.PyTreeRestore(restore_args=restore_args))
+        except Exception as e:  # orbax/tensorstore raise many types; the first line names the problem
+            first = (str(e).strip().splitlines() or [type(e).__name__])[0][:300]
+            raise _Bad(f"is unreadable ({type(e).__name__}: {first})") from e
+        finally:
+            ckptr.close()
+    leaves = []
+    for i, (shape, dtype) in enumerate(specs):
+        x = np.asarray(arrays[f"leaf{i}"]) if f"leaf{i}" in arrays else np.zeros(shape, dtype)
+        if x.shape != shape or x.dtype != dtype:
+            raise _Bad(f"is corrupt (leaf {meta['leaves'][i]['path']} reads as {x.dtype.name}{list(x.shape)})")
+        leaves.append(x)
+    if _checksum(leaves) != meta["checksum"]:
+        raise _Bad("is corrupt (checksum mismatch)")
+    return leaves
+
+
+def _candidates(run_dir, config, target, step) -> Iterator[tuple[int, dict, list[np.ndarray]]]:
+    """Yield the newest fully checked (step, meta, leaves); warn about each newer one skipped.
+
+    If none passes, raise the newest one's error; its ``failures`` lists (step, problem) for all.
+    """
+    ckdir = checkpoint_dir(run_dir)
+    steps = [step] if step is not None else list_checkpoints(run_dir)[::-1]
+    if not steps:
+        raise CheckpointError(f"no checkpoints in {ckdir}")
+    failures: list[tuple[int, Path, _Bad]] = []
+    for s in steps:
+        path = ckdir / str(int(s))
+        try:
+            meta = _read_meta(path)
+            _check_meta(path, meta, config)
+            if target is not None:
+                _check_target(meta, target)
+            leaves = _read_leaves(path, meta)
+        except _Bad as e:
+            failures.append((s, path, e))
+            continue
+        except (KeyError, TypeError, ValueError, AttributeError) as e:  # a field of meta.json of the wrong form
+            failures.append((s, path, _Bad(f"has malformed metadata ({_META}: {type(e).__name__} {e})")))
+            continue
+        for bad_step, _, e in failures:
+            warnings.warn(f"checkpoint {bad_step} {e.problem}; falling back to {s}", CheckpointWarning, stacklevel=3)
+        yield s, meta, leaves
+        return
+    bad_step, path, e = failures[0]
+    others = f" (and {len(failures) - 1} older checkpoint(s) failed too)" if len(failures) > 1 else ""
+    err = (IncompatibleCheckpointError if e.incompatible else CheckpointError)(f"checkpoint {bad_step} at {path} {e.problem}{others}")
+    err.failures = [(f_step, f.problem) for f_step, _, f in failures]
+    raise err from e
+
+
+def latest_valid(run_dir: str | os.PathLike, config: Config | None = None) -> int | None:
+    """The newest step that passes every check (format, signature if `config`, files, checksum), or None.
+
+    Reads every candidate's arrays. Each newer checkpoint skipped is reported with a
+    `CheckpointWarning` ("checkpoint 120 is corrupt (checksum mismatch); falling back to 100").
+    """
+    if not list_checkpoints(run_dir):
+        return None
+    try:
+        for s, _, _ in _candidates(run_dir, config, None, None):
+            return s
+    except CheckpointError as e:
+        for bad_step, problem in e.failures:
+            warnings.warn(f"checkpoint {bad_step} {problem}; no valid checkpoint left", CheckpointWarning, stacklevel=2)
+    return None
+
+
+def restore(run_dir: str | os.PathLike, target, config: Config, step: int | None = None) -> tuple[Any, dict]:
+    """Restore checkpoint `step` (default: the newest valid one) into the structure of `target`.
+
+    `target` is a pytree of arrays or `jax.ShapeDtypeStruct`s (e.g. from `jax.eval_shape`);
+    leaves come back as jax arrays on the target leaf's sharding, else the default device.
+    Raises `IncompatibleCheckpointError` on a signature or structure mismatch and
+    `CheckpointError` when the checkpoint is missing, unreadable or corrupt.
+    """
+    for _, meta, leaves in _candidates(run_dir, config, target, step):
+        flat, treedef = jax.tree_util.tree_flatten(target)
+        out = [jax.device_put(x, getattr(t, "sharding", None)) for x, t in zip(leaves, flat)]
+        return jax.tree_util.tree_unflatten(treedef, out), meta
+    raise AssertionError("unreachable")  # pragma: no cover

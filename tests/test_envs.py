@@ -1,0 +1,99 @@
+"""Point-mass tasks through the wrappers: shapes, finiteness, episode limit,
+auto-reset with the last observation kept, the non-finite guard, safe scenes."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from skill_mjx import envs
+from skill_mjx.envs import pointmass
+from skill_mjx.envs.scene import UnsafeSceneError, check_scene, load_model
+
+POINTMASS = sorted(pointmass.TASKS)
+N_ENVS = 4
+
+
+@pytest.fixture(scope="module", params=POINTMASS)
+def wrapped(request):
+    env = envs.make(request.param)
+    venv = envs.VmapEnv(envs.wrap(env), N_ENVS)
+    return env, jax.jit(venv.reset), jax.jit(venv.step)
+
+
+def test_reset_and_step_shapes_and_finite(wrapped):
+    env, reset, step = wrapped
+    s = reset(jax.random.PRNGKey(0))
+    assert s.obs.shape == (N_ENVS, env.obs_size) and env.action_size == 2
+    assert float(jnp.sum(s.metrics["success"])) == 0.0
+    key = jax.random.PRNGKey(1)
+    for _ in range(60):
+        key, k = jax.random.split(key)
+        s = step(s, jax.random.uniform(k, (N_ENVS, env.action_size), minval=-1, maxval=1))
+        assert s.obs.shape == (N_ENVS, env.obs_size)
+        assert bool(jnp.all(jnp.isfinite(s.obs))) and bool(jnp.all(jnp.isfinite(s.reward)))
+    assert set(np.asarray(s.info["task"]).tolist()) <= set(range(env.num_tasks))
+
+
+def test_episode_limit_truncates_and_auto_reset_keeps_last_obs(wrapped):
+    env, reset, step = wrapped
+    s = reset(jax.random.PRNGKey(0))
+    push = jnp.ones((N_ENVS, 2))
+    for i in range(env.episode_length):
+        prev = s
+        s = step(s, push)
+        if i < env.episode_length - 1:
+            assert float(jnp.max(s.done)) == 0.0
+    assert np.all(np.asarray(s.done) == 1.0) and np.all(np.asarray(s.info["truncation"]) == 1.0)
+    # the new episode starts near the origin; last_obs is where the old one ended
+    assert float(jnp.max(jnp.abs(s.obs[:, :2]))) < 0.05
+    assert float(jnp.min(s.info["last_obs"][:, 0])) > 0.5  # pushed far to +x
+    assert np.all(np.asarray(s.info["steps"]) == 0)
+    assert float(jnp.min(prev.info["last_obs"][:, 0] - prev.obs[:, 0])) == 0.0  # no reset: same obs
+
+
+def test_nonfinite_action_resets_env_and_is_counted(wrapped):
+    env, reset, step = wrapped
+    s = reset(jax.random.PRNGKey(0))
+    for _ in range(5):
+        s = step(s, jnp.ones((N_ENVS, 2)))
+    bad = jnp.ones((N_ENVS, 2)).at[1].set(jnp.nan)
+    s = step(s, bad)
+    assert np.asarray(s.info["nonfinite"]).tolist() == [0.0, 1.0, 0.0, 0.0]
+    assert np.asarray(s.metrics["nonfinite"]).tolist() == [0.0, 1.0, 0.0, 0.0]
+    assert float(s.done[1]) == 1.0 and float(s.info["truncation"][1]) == 0.0
+    assert bool(jnp.all(jnp.isfinite(s.obs))) and bool(jnp.all(jnp.isfinite(s.info["last_obs"])))
+    assert int(s.info["steps"][1]) == 0 and int(s.info["steps"][0]) == 6
+
+
+def test_sparse_reward_only_inside_goals():
+    env = envs.make("pointmass-leftright")
+    for task, goal in ((0, pointmass.LEFT), (1, pointmass.RIGHT)):
+        assert bool(env.in_goal(jnp.array(goal), task))
+        assert not bool(env.in_goal(jnp.array([0.0, 0.0]), task))
+        other = pointmass.RIGHT if task == 0 else pointmass.LEFT
+        assert not bool(env.in_goal(jnp.array(other), task))
+    dup = envs.make("pointmass-4task-dup")
+    np.testing.assert_array_equal(dup.goals[0], dup.goals[2])  # tasks 1 and 3 (1-based) are identical
+    assert not np.array_equal(dup.goals[0], dup.goals[1])
+
+
+def test_registry_errors_name_the_problem():
+    with pytest.raises(envs.UnknownTaskError, match="did you mean 'pointmass-4goal'"):
+        envs.make("pointmass-4gaol")
+    with pytest.raises(ValueError, match="already registered"):
+        envs.register("pointmass-4goal", lambda: None)
+
+
+def test_scene_escaping_its_folder_is_refused(tmp_path):
+    root = tmp_path / "scenes"
+    root.mkdir()
+    (tmp_path / "secret.xml").write_text("<mujoco/>")
+    (root / "bad.xml").write_text('<mujoco><include file="../secret.xml"/></mujoco>')
+    (root / "bad_asset.xml").write_text('<mujoco><asset><mesh file="/etc/passwd"/></asset></mujoco>')
+    (root / "ok.xml").write_text("<mujoco><worldbody/></mujoco>")
+    with pytest.raises(UnsafeSceneError, match="points outside"):
+        check_scene(root / "bad.xml", root)
+    with pytest.raises(UnsafeSceneError, match="points outside"):
+        check_scene(root / "bad_asset.xml", root)
+    assert load_model("ok.xml", str(root)).nq == 0

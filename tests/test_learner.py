@@ -1,0 +1,95 @@
+"""The compiled learner: one trace per run, sweeps as one vmapped program,
+bad input named when the learner is built, non-finite updates skipped."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from skill_mjx import envs
+from skill_mjx.config import Config, ConfigError, from_dict
+from skill_mjx.learner import hparams_from, make_train_step
+
+TINY = dict(task="pointmass-leftright", num_envs=4, batch_size=8, seq_len=4, history=2, chunk_iters=20,
+            learning_starts=40, replay_capacity=2000, policy_hidden=(32, 32), q_hidden=(32, 32),
+            inference_hidden=(32, 32))
+
+
+@pytest.fixture(scope="module")
+def learner():
+    cfg = Config(**TINY)
+    return make_train_step(cfg, envs.make(cfg.task), donate=False)
+
+
+def test_traced_once_across_chunks(learner):
+    ts = learner.init(jax.random.PRNGKey(0), hparams_from(learner.config))
+    for _ in range(3):
+        ts, m = learner.step(ts)
+    assert learner.trace_count() == 1
+    assert int(ts.iteration) == 3 * learner.config.chunk_iters
+    assert int(ts.updates) > 0 and float(m["learner/ready_frac"]) == 1.0
+    assert m["embedding/kl"].shape == (2, 2) and float(m["nonfinite"]) == 0.0
+    np.testing.assert_allclose(np.diag(m["embedding/kl"]), 0.0, atol=1e-6)
+
+
+def test_same_seed_same_result_different_seed_differs(learner):
+    hp = hparams_from(learner.config)
+    run = lambda seed: learner.step(learner.init(jax.random.PRNGKey(seed), hp))[0].params.policy  # noqa: E731
+    a, b, c = run(0), run(0), run(1)
+    assert all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+    assert not all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(c)))
+
+
+def test_sweep_over_traced_hparams_is_one_program(learner):
+    """jit(vmap(step)) over α, learning rates and seeds: one compile, per-point results."""
+    base = hparams_from(learner.config)
+    hps = jax.tree.map(lambda x: jnp.stack([x, x]), base)
+    hps = hps.replace(alpha3=jnp.array([0.0, 1.0]), lr_q=jnp.array([1e-4, 1e-3]))
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    states = jax.jit(jax.vmap(learner.init))(keys, hps)
+    sweep_step = jax.jit(jax.vmap(learner.step))
+    states, m = sweep_step(states)
+    states, m = sweep_step(states)
+    assert m["loss/critic"].shape == (2,)
+    lr = states.opt_state["q"].hyperparams["learning_rate"]
+    np.testing.assert_allclose(lr, [1e-4, 1e-3])
+    assert sweep_step._cache_size() == 1
+    p0, p1 = (jax.tree.map(lambda x, i=i: x[i], states.params.policy) for i in range(2))
+    assert not all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(p0), jax.tree.leaves(p1)))
+
+
+def test_nonfinite_loss_skips_update_and_is_counted(learner):
+    ts = learner.init(jax.random.PRNGKey(0), hparams_from(learner.config))
+    ts, _ = learner.step(ts)
+    poisoned = ts.replace(hparams=ts.hparams.replace(alpha3=jnp.float32(jnp.nan)))
+    before = ts.params
+    after, m = learner.step(poisoned)
+    assert float(m["learner/skipped_updates"]) == 1.0
+    assert int(after.updates) == int(ts.updates)
+    for x, y in zip(jax.tree.leaves(before), jax.tree.leaves(after.params)):
+        np.testing.assert_array_equal(x, y)
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(after.opt_state))
+
+
+@pytest.mark.parametrize("change,message", [
+    (dict(alpha1=-1.0), "alpha1 must be >= 0"),
+    (dict(batch_size=0), "batch_size must be > 0"),
+    (dict(num_envs=-2), "num_envs must be > 0"),
+    (dict(seq_len=500), "fewer than seq_len\\+1\\+history"),
+    (dict(embedding="categorical"), "embedding='categorical' is not one of"),
+])
+def test_bad_config_named(change, message):
+    with pytest.raises(ConfigError, match=message):
+        Config(**{**TINY, **change})
+
+
+def test_unknown_task_named_when_built():
+    with pytest.raises(envs.UnknownTaskError, match="unknown task 'pointmass-3goal'"):
+        envs.make(Config(**{**TINY, "task": "pointmass-3goal"}).task)
+
+
+def test_unknown_key_suggests_closest():
+    with pytest.raises(ConfigError, match="did you mean 'alpha2'"):
+        from_dict({"alpah2": 0.1})
+    with pytest.raises(ConfigError, match="must be an integer"):
+        from_dict({"num_envs": "many"})

@@ -1,0 +1,86 @@
+"""Each loss's gradient reaches exactly the networks it belongs to."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from skill_mjx import networks as nw
+from skill_mjx.config import Config
+from skill_mjx.learner import hparams_from, make_networks
+from skill_mjx.losses import Params, make_loss
+from skill_mjx.replay import Transition
+
+OBS, ACT, T, B = 4, 2, 3, 8
+
+
+class _Env:
+    obs_size, action_size, num_tasks = OBS, ACT, T
+
+
+def _window(cfg, key):
+    W = cfg.seq_len + 1 + cfg.history
+    ks = jax.random.split(key, 8)
+    f = lambda k, *s: jax.random.normal(k, (B, W) + s)  # noqa: E731
+    return Transition(
+        obs=f(ks[0], OBS), next_obs=f(ks[1], OBS), action=jnp.tanh(f(ks[2], ACT)), action_raw=f(ks[2], ACT),
+        reward=f(ks[3]), terminal=jnp.zeros((B, W)), boundary=(jax.random.uniform(ks[4], (B, W)) < 0.1).astype(jnp.float32),
+        valid=jnp.ones((B, W)), task=jax.random.randint(ks[5], (B, W), 0, T), ep_step=jnp.tile(jnp.arange(W), (B, 1)),
+        z=jax.nn.sigmoid(f(ks[6], cfg.latent_dim)), z_drawn=(jnp.arange(W) % 4 == 0).astype(jnp.float32) * jnp.ones((B, W)),
+        logb_a=f(ks[7]) - 2.0, logb_z=jnp.zeros((B, W)),
+    )
+
+
+@pytest.fixture(scope="module", params=["gaussian", "bernoulli"])
+def setup(request):
+    cfg = Config(embedding=request.param, seq_len=4, history=2, policy_hidden=(16,), q_hidden=(16,), inference_hidden=(16,),
+                 alpha1=0.1, alpha2=0.1, alpha3=0.1, z_period=4)
+    nets = make_networks(cfg, _Env)
+    k = jax.random.split(jax.random.PRNGKey(0), 5)
+    z0, a0, o0 = jnp.zeros(cfg.latent_dim), jnp.zeros(ACT), jnp.zeros(OBS)
+    params = Params(
+        policy=nets.policy.init(k[0], o0, z0), q=nets.q.init(k[1], o0, a0, z0, jnp.zeros(T)),
+        inference=nets.inference.init(k[2], jnp.zeros((cfg.history + 1, OBS)), a0),
+        embedding=nets.embedding.init(k[3], jnp.zeros(T)),
+    )
+    target = jax.tree.map(lambda x: x + 0.01, params.q)
+    loss = make_loss(nets)
+    args = (target, nw.RunningStats.create(OBS), _window(cfg, k[4]), hparams_from(cfg), jax.random.PRNGKey(1))
+    return loss, params, args
+
+
+def _norms(grads):
+    return {name: float(sum(jnp.sum(jnp.abs(x)) for x in jax.tree.leaves(getattr(grads, name))))
+            for name in ("policy", "q", "inference", "embedding")}
+
+
+@pytest.mark.parametrize("term,reaches", [
+    ("loss/critic", {"q"}),
+    ("loss/actor", {"policy", "embedding"}),
+    ("loss/inference", {"inference"}),
+])
+def test_gradient_reaches_exactly_its_networks(setup, term, reaches):
+    loss, params, args = setup
+    grads = jax.grad(lambda p: loss(p, *args)[1][term])(params)
+    norms = _norms(grads)
+    for name, n in norms.items():
+        if name in reaches:
+            assert n > 0, f"{term} must move {name}"
+        else:
+            assert n == 0.0, f"{term} must not move {name} (|grad| = {n})"
+
+
+def test_total_gradient_is_sum_of_parts(setup):
+    loss, params, args = setup
+    total = jax.grad(lambda p: loss(p, *args)[0])(params)
+    parts = [jax.grad(lambda p, t=t: loss(p, *args)[1][t])(params) for t in ("loss/critic", "loss/actor", "loss/inference")]
+    summed = jax.tree.map(lambda a, b, c: a + b + c, *parts)
+    for a, b in zip(jax.tree.leaves(total), jax.tree.leaves(summed)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+
+
+def test_losses_finite(setup):
+    loss, params, args = setup
+    total, metrics = loss(params, *args)
+    assert bool(jnp.isfinite(total))
+    assert all(bool(jnp.isfinite(v)) for v in metrics.values())
