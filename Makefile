@@ -6,11 +6,18 @@ STAMP  := $(VENV)/.installed
 TASK   ?= pointmass-4goal
 ARGS   ?=
 CONFIG ?=
+RESUME ?=
+RUN    ?=
+CKPT   ?=
+METHOD ?= ours
+EXP    ?= experiments/sweep-pointmass-alpha.yaml
 
-.PHONY: help install test test-fast pretrain video bench clean
+.PHONY: help install test pretrain transfer sweep video bench clean
 
 help:
 	@echo "make pretrain TASK=<task|family> [CONFIG=file] [ARGS='key=value ...']"
+	@echo "make transfer TASK=<family> CKPT=<run dir> [METHOD=ours|scratch|taskid|noinference]"
+	@echo "make sweep EXP=experiments/<sweep>.yaml"
 	@echo "make test            CPU test suite"
 	@echo "make video TASK=...  render a rollout to runs/videos/<task>.gif"
 
@@ -26,7 +33,13 @@ test: $(STAMP)
 	$(PY) -m pytest tests
 
 pretrain: $(STAMP)
-	$(PY) -m skill_mjx pretrain --task $(TASK) $(if $(CONFIG),--config $(CONFIG)) $(ARGS)
+	$(PY) -m skill_mjx pretrain --task $(TASK) $(if $(CONFIG),--config $(CONFIG)) $(if $(RESUME),--resume) $(if $(RUN),--run $(RUN)) $(ARGS)
+
+transfer: $(STAMP)
+	$(PY) -m skill_mjx transfer --task $(TASK) --method $(METHOD) $(if $(CKPT),--ckpt $(CKPT)) $(if $(CONFIG),--config $(CONFIG)) $(ARGS)
+
+sweep: $(STAMP)
+	$(PY) -m skill_mjx sweep --exp $(EXP)
 
 video: $(STAMP)
 	mkdir -p runs/videos

@@ -7,13 +7,15 @@ Layout under ``<run_dir>/checkpoints/``::
       meta.json              format version, step, config, signature, extra,
                              leaf paths/shapes/dtypes, file sizes and sha256s,
                              and the state checksum
-    .tmp-140-<hex>/          a save in progress (or one that died); ignored
+    .tmp-140-<hex>/          a save in progress (or one that died); never listed
+    .trash-100-<hex>/        a pruned or replaced checkpoint being deleted; never listed
 
 Atomicity: a save writes everything into a ``.tmp-*`` folder, fsyncs every
 file and folder, and only then renames it to its step name (one atomic
 ``rename`` on a local POSIX file system). A save killed at any moment leaves
 at most a ``.tmp-*`` folder, which is never listed and is removed by the next
-save; committed checkpoints are never touched until the new one is in place.
+save (one writer per run folder); older checkpoints are pruned (``keep``) only
+after the new one is in place, by renaming them out of sight before deleting.
 
 Integrity: every file under ``arrays/`` is checked against its recorded size
 and sha256 before orbax reads it (a clear message instead of a tensorstore
@@ -36,7 +38,7 @@ import shutil
 import uuid
 import warnings
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -71,28 +73,23 @@ class _Bad(Exception):
         self.problem, self.incompatible = problem, incompatible
 
 
+# Config fields that fix the state's structure and array shapes (and normalize_obs, which changes
+# what the saved statistics mean).
+SIGNATURE_FIELDS = ("task", "embedding", "latent_dim", "policy_hidden", "q_hidden", "inference_hidden", "num_envs",
+                    "replay_capacity", "seq_len", "history", "normalize_obs")
+
+
 def signature(config: Config) -> dict[str, Any]:
-    """The config values that fix the state's structure and shapes (must match to restore).
+    """The config values that must match to restore, as JSON types.
 
     ``grad_clipping`` is ``max_grad_norm > 0``: clipping adds a state to the optimizer chain.
     """
-    return {
-        "task": config.task,
-        "embedding": config.embedding,
-        "latent_dim": config.latent_dim,
-        "policy_hidden": list(config.policy_hidden),
-        "q_hidden": list(config.q_hidden),
-        "inference_hidden": list(config.inference_hidden),
-        "num_envs": config.num_envs,
-        "replay_capacity": config.replay_capacity,
-        "seq_len": config.seq_len,
-        "history": config.history,
-        "normalize_obs": config.normalize_obs,
-        "grad_clipping": config.max_grad_norm > 0,
-    }
+    values = config.to_dict()
+    return {**{k: values[k] for k in SIGNATURE_FIELDS}, "grad_clipping": config.max_grad_norm > 0}
 
 
 def checkpoint_dir(run_dir: str | os.PathLike) -> Path:
+    """``<run_dir>/checkpoints``."""
     return Path(run_dir) / "checkpoints"
 
 
@@ -137,21 +134,14 @@ def _file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _fsync_tree(root: Path) -> None:
-    """fsync every file and folder under `root` (and `root` itself), so a rename commits durable data."""
-    for dirpath, _, files in os.walk(root):
-        for name in files:
-            with open(os.path.join(dirpath, name), "rb") as f:
-                os.fsync(f.fileno())
-        _fsync_dir(Path(dirpath))
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+def _fsync(*paths: Path) -> None:
+    """Flush files or folders to disk, so that a rename after this commits durable data."""
+    for path in paths:
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
 
 def _remove(path: Path) -> None:
@@ -161,7 +151,8 @@ def _remove(path: Path) -> None:
     shutil.rmtree(trash, ignore_errors=True)
 
 
-def save(run_dir: str | os.PathLike, step: int, state, config: Config, extra: dict | None = None, keep: int = 3) -> Path:
+def save(run_dir: str | os.PathLike, step: int, state, config: Config, extra: dict | None = None,
+         keep: int = 3) -> Path:
     """Save the whole pytree `state` as checkpoint `step` (synchronously, atomically); keep the newest `keep`.
 
     `extra` holds JSON-able host-side values (e.g. the metrics history length).
@@ -173,7 +164,7 @@ def save(run_dir: str | os.PathLike, step: int, state, config: Config, extra: di
         raise ValueError(f"keep must be >= 1, got {keep}")
     ckdir = checkpoint_dir(run_dir)
     ckdir.mkdir(parents=True, exist_ok=True)
-    for stale in [*ckdir.glob(".tmp-*"), *ckdir.glob(".trash-*")]:  # folders of saves or deletions that died (single writer per run)
+    for stale in [*ckdir.glob(".tmp-*"), *ckdir.glob(".trash-*")]:  # left by saves that died (one writer per run)
         shutil.rmtree(stale, ignore_errors=True)
     paths, leaves = _host_leaves(state)
     meta = {
@@ -199,7 +190,7 @@ def save(run_dir: str | os.PathLike, step: int, state, config: Config, extra: di
             for f in sorted((tmp / _ARRAYS).rglob("*")) if f.is_file()
         }
         (tmp / _META).write_text(json.dumps(meta, indent=1, allow_nan=False))
-        _fsync_tree(tmp)
+        _fsync(*(Path(d) / f for d, _, files in os.walk(tmp) for f in files), *(Path(d) for d, _, _ in os.walk(tmp)))
         _commit(tmp, ckdir / str(int(step)))
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -213,6 +204,9 @@ def save(run_dir: str | os.PathLike, step: int, state, config: Config, extra: di
 
 def _write_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
     """Orbax writes `arrays` (a flat dict; orbax refuses zero-size arrays) to `path`."""
+    if not arrays:
+        path.mkdir()
+        return
     ckptr = ocp.PyTreeCheckpointer()
     try:
         ckptr.save(path, args=ocp.args.PyTreeSave(arrays))
@@ -225,7 +219,7 @@ def _commit(tmp: Path, final: Path) -> None:
     if final.exists():
         _remove(final)
     os.rename(tmp, final)
-    _fsync_dir(final.parent)
+    _fsync(final.parent)
 
 
 # ---------------------------------------------------------------------- reading
@@ -285,8 +279,9 @@ def _check_target(meta: dict, target) -> None:
     have = {leaf["path"]: leaf for leaf in meta["leaves"]}
     if list(want) != list(have):
         missing, extra = [p for p in want if p not in have], [p for p in have if p not in want]
-        parts = [f"lacks {', '.join(missing[:3])}" if missing else "", f"has extra {', '.join(extra[:3])}" if extra else ""]
-        detail = "; ".join(p for p in parts if p) or "has the same leaves in another order"
+        parts = [f"lacks {', '.join(missing[:3])}"] if missing else []
+        parts += [f"has extra {', '.join(extra[:3])}"] if extra else []
+        detail = "; ".join(parts) or "has the same leaves in another order"
         raise _Bad(f"does not match the target state's structure (checkpoint {detail})", incompatible=True)
     for p, x in want.items():
         dtype = getattr(x, "dtype", None)
@@ -316,7 +311,7 @@ def _read_leaves(path: Path, meta: dict) -> list[np.ndarray]:
     """All leaves of the checkpoint as numpy arrays, after every integrity check."""
     _check_files(path, meta)
     specs = [(tuple(leaf["shape"]), jnp.dtype(leaf["dtype"])) for leaf in meta["leaves"]]
-    names = [f"leaf{i}" for i, (shape, _) in enumerate(specs) if int(np.prod(shape))]
+    names = {f"leaf{i}" for i, (shape, _) in enumerate(specs) if int(np.prod(shape))}
     arrays: dict = {}
     if names:
         ckptr = ocp.PyTreeCheckpointer()
@@ -330,27 +325,30 @@ def _read_leaves(path: Path, meta: dict) -> list[np.ndarray]:
             ckptr.close()
     leaves = []
     for i, (shape, dtype) in enumerate(specs):
-        x = np.asarray(arrays[f"leaf{i}"]) if f"leaf{i}" in arrays else np.zeros(shape, dtype)
+        path_i = meta["leaves"][i]["path"]
+        if f"leaf{i}" in names and f"leaf{i}" not in arrays:
+            raise _Bad(f"is corrupt (the array of leaf {path_i} is missing)")
+        x = np.asarray(arrays[f"leaf{i}"]) if f"leaf{i}" in names else np.zeros(shape, dtype)
         if x.shape != shape or x.dtype != dtype:
-            raise _Bad(f"is corrupt (leaf {meta['leaves'][i]['path']} reads as {x.dtype.name}{list(x.shape)})")
+            raise _Bad(f"is corrupt (leaf {path_i} reads as {x.dtype.name}{list(x.shape)})")
         leaves.append(x)
     if _checksum(leaves) != meta["checksum"]:
         raise _Bad("is corrupt (checksum mismatch)")
     return leaves
 
 
-def _candidates(run_dir, config, target, step) -> Iterator[tuple[int, dict, list[np.ndarray]]]:
-    """Yield the newest fully checked (step, meta, leaves); warn about each newer one skipped.
+def _newest_valid(run_dir, config, target, step) -> tuple[int, dict, list[np.ndarray]]:
+    """The newest fully checked (step, meta, leaves), warning about each newer one skipped.
 
-    If none passes, raise the newest one's error; its ``failures`` lists (step, problem) for all.
+    If none passes, raise the newest one's error, with ``failures``: (step, problem) for all.
     """
     ckdir = checkpoint_dir(run_dir)
-    steps = [step] if step is not None else list_checkpoints(run_dir)[::-1]
+    steps = [int(step)] if step is not None else list_checkpoints(run_dir)[::-1]
     if not steps:
         raise CheckpointError(f"no checkpoints in {ckdir}")
     failures: list[tuple[int, Path, _Bad]] = []
     for s in steps:
-        path = ckdir / str(int(s))
+        path = ckdir / str(s)
         try:
             meta = _read_meta(path)
             _check_meta(path, meta, config)
@@ -360,16 +358,16 @@ def _candidates(run_dir, config, target, step) -> Iterator[tuple[int, dict, list
         except _Bad as e:
             failures.append((s, path, e))
             continue
-        except (KeyError, TypeError, ValueError, AttributeError) as e:  # a field of meta.json of the wrong form
+        except (KeyError, TypeError, ValueError, AttributeError) as e:  # an entry of meta.json of the wrong form
             failures.append((s, path, _Bad(f"has malformed metadata ({_META}: {type(e).__name__} {e})")))
             continue
-        for bad_step, _, e in failures:
-            warnings.warn(f"checkpoint {bad_step} {e.problem}; falling back to {s}", CheckpointWarning, stacklevel=3)
-        yield s, meta, leaves
-        return
-    bad_step, path, e = failures[0]
+        for bad, _, e in failures:
+            warnings.warn(f"checkpoint {bad} {e.problem}; falling back to {s}", CheckpointWarning, stacklevel=3)
+        return s, meta, leaves
+    bad, path, e = failures[0]
     others = f" (and {len(failures) - 1} older checkpoint(s) failed too)" if len(failures) > 1 else ""
-    err = (IncompatibleCheckpointError if e.incompatible else CheckpointError)(f"checkpoint {bad_step} at {path} {e.problem}{others}")
+    cls = IncompatibleCheckpointError if e.incompatible else CheckpointError
+    err = cls(f"checkpoint {bad} at {path} {e.problem}{others}")
     err.failures = [(f_step, f.problem) for f_step, _, f in failures]
     raise err from e
 
@@ -383,24 +381,24 @@ def latest_valid(run_dir: str | os.PathLike, config: Config | None = None) -> in
     if not list_checkpoints(run_dir):
         return None
     try:
-        for s, _, _ in _candidates(run_dir, config, None, None):
-            return s
+        return _newest_valid(run_dir, config, None, None)[0]
     except CheckpointError as e:
-        for bad_step, problem in e.failures:
-            warnings.warn(f"checkpoint {bad_step} {problem}; no valid checkpoint left", CheckpointWarning, stacklevel=2)
-    return None
+        for bad, problem in e.failures:
+            warnings.warn(f"checkpoint {bad} {problem}; no valid checkpoint left", CheckpointWarning, stacklevel=2)
+        return None
 
 
 def restore(run_dir: str | os.PathLike, target, config: Config, step: int | None = None) -> tuple[Any, dict]:
     """Restore checkpoint `step` (default: the newest valid one) into the structure of `target`.
 
     `target` is a pytree of arrays or `jax.ShapeDtypeStruct`s (e.g. from `jax.eval_shape`);
-    leaves come back as jax arrays on the target leaf's sharding, else the default device.
+    leaves come back as numpy arrays where the target leaf is one, else as jax arrays on the
+    target leaf's sharding (default device if it has none).
     Raises `IncompatibleCheckpointError` on a signature or structure mismatch and
     `CheckpointError` when the checkpoint is missing, unreadable or corrupt.
     """
-    for _, meta, leaves in _candidates(run_dir, config, target, step):
-        flat, treedef = jax.tree_util.tree_flatten(target)
-        out = [jax.device_put(x, getattr(t, "sharding", None)) for x, t in zip(leaves, flat)]
-        return jax.tree_util.tree_unflatten(treedef, out), meta
-    raise AssertionError("unreachable")  # pragma: no cover
+    _, meta, leaves = _newest_valid(run_dir, config, target, step)
+    flat, treedef = jax.tree_util.tree_flatten(target)
+    out = [x if isinstance(t, np.ndarray) else jax.device_put(x, getattr(t, "sharding", None))
+           for x, t in zip(leaves, flat)]
+    return jax.tree_util.tree_unflatten(treedef, out), meta

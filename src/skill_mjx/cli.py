@@ -1,40 +1,85 @@
-"""Command line: ``python -m skill_mjx pretrain --task NAME [--config FILE] [key=value ...]``.
+"""Command line: ``python -m skill_mjx {pretrain,transfer,sweep} ...``.
 
-Bad input (unknown keys or tasks, wrong types or ranges, missing files)
-ends in one line on stderr and exit status 2, with nothing written.
+    pretrain --task NAME [--config FILE] [--resume [--run DIR]] [key=value ...]
+    transfer --task FAMILY --method ours|scratch|taskid|noinference [--ckpt RUN] [--config FILE] [key=value ...]
+    sweep    --exp FILE
+
+Bad input (unknown keys or tasks, wrong types or ranges, missing files, a
+checkpoint that does not fit) ends in one line on stderr and exit status 2,
+with nothing written.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
-from skill_mjx.config import ConfigError, load
-from skill_mjx.envs import UnknownTaskError  # noqa: F401  (re-exported for callers)
+from skill_mjx.config import ConfigError, from_dict, load, parse_overrides
 
 EXPERIMENTS = Path(__file__).resolve().parents[2] / "experiments"
+RESUME_MAY_CHANGE = {"total_env_steps", "checkpoint_every", "checkpoint_keep"}
 
 
-def _config_for(task: str | None, config_path: str | None, overrides: list[str]):
-    if config_path is None and task:
-        default = EXPERIMENTS / f"{task}.yaml"
+def _config_for(task: str | None, config_path: str | None, overrides: list[str], default_name: str | None = None):
+    if config_path is None and (default_name or task):
+        default = EXPERIMENTS / f"{default_name or task}.yaml"
         config_path = str(default) if default.is_file() else None
-    base = {"task": task} if task else {}
-    cfg = load(config_path, overrides, base=base)
-    if task and cfg.task != task:  # a file naming another task does not silently win over --task
+    cfg = load(config_path, overrides, base={"task": task} if task else {})
+    if task and cfg.task != task:  # --task wins over a file naming another task
         cfg = cfg.replace(task=task)
     return cfg
 
 
+def _latest_run(run_root: Path, task: str) -> Path:
+    runs = sorted((p for p in run_root.glob(f"{task}-*") if (p / "config.yaml").is_file()), key=lambda p: p.stat().st_mtime)
+    if not runs:
+        raise ConfigError(f"RESUME=1: no run folder for task {task!r} under {run_root}")
+    return runs[-1]
+
+
 def cmd_pretrain(args) -> int:
     from skill_mjx import envs
-    from skill_mjx.train import train
+    from skill_mjx.train import read_run_config, train, write_run_config
 
-    cfg = _config_for(args.task, args.config, args.overrides)
-    envs.resolve(cfg.task)  # fail on an unknown task before anything is built
-    result = train(cfg)
+    if args.resume:
+        run_dir = Path(args.run) if args.run else None
+        if run_dir is None:
+            cfg = _config_for(args.task, args.config, args.overrides)
+            run_dir = _latest_run(Path(cfg.run_dir), envs.resolve(cfg.task))
+        cfg = read_run_config(run_dir)
+        changes = parse_overrides(args.overrides)
+        frozen = sorted(set(changes) - RESUME_MAY_CHANGE)
+        if frozen:
+            raise ConfigError(f"cannot change {', '.join(frozen)} when resuming; only {', '.join(sorted(RESUME_MAY_CHANGE))}")
+        cfg = from_dict(changes, cfg)
+        write_run_config(run_dir, cfg)
+        result = train(cfg, run_dir=run_dir, resume=True)
+    else:
+        cfg = _config_for(args.task, args.config, args.overrides)
+        cfg = cfg.replace(task=envs.resolve(cfg.task))  # a family name means its pretraining task
+        result = train(cfg)
     print(f"run folder: {result.run_dir}")
+    return 0
+
+
+def cmd_transfer(args) -> int:
+    from skill_mjx.transfer import check_method, run_transfer
+
+    check_method(args.method, None)
+    cfg = _config_for(None, args.config, args.overrides, default_name=f"transfer-{args.task}")
+    (result, _) = run_transfer(cfg, args.task, args.method, args.ckpt)
+    (result.run_dir / "transfer.json").write_text(json.dumps({"family": args.task, "method": args.method, "ckpt": args.ckpt}))
+    print(f"run folder: {result.run_dir}")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from skill_mjx.sweep import run_sweep
+
+    run_dir, _, _ = run_sweep(args.exp)
+    print(f"run folder: {run_dir}")
     return 0
 
 
@@ -44,12 +89,27 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("pretrain", help="learn the skill embedding on a task or family")
     p.add_argument("--task", default=None, help="task or family name (default: the config's)")
     p.add_argument("--config", default=None, help="experiment file (.yaml/.toml); default experiments/<task>.yaml")
+    p.add_argument("--resume", action="store_true", help="continue the newest run of this task (or --run DIR)")
+    p.add_argument("--run", default=None, help="run folder to resume")
     p.add_argument("overrides", nargs="*", help="key=value overrides")
     p.set_defaults(func=cmd_pretrain)
+    t = sub.add_parser("transfer", help="learn a controller over frozen skills on a family's transfer task")
+    t.add_argument("--task", required=True, help="family name (pointmass, springwall, lwall, railpush)")
+    t.add_argument("--method", default="ours", help="ours | scratch | taskid | noinference")
+    t.add_argument("--ckpt", default=None, help="pretraining run folder")
+    t.add_argument("--config", default=None, help="experiment file; default experiments/transfer-<family>.yaml")
+    t.add_argument("overrides", nargs="*", help="key=value overrides")
+    t.set_defaults(func=cmd_transfer)
+    s = sub.add_parser("sweep", help="a grid over traced settings as one vmapped program")
+    s.add_argument("--exp", required=True, help="sweep file (.yaml/.toml)")
+    s.set_defaults(func=cmd_sweep)
     args = parser.parse_args(argv)
+    from skill_mjx.checkpoint import CheckpointError
+    from skill_mjx.envs import UnknownTaskError
+
     try:
         return args.func(args)
-    except (ConfigError, UnknownTaskError) as e:
+    except (ConfigError, UnknownTaskError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
 

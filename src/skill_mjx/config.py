@@ -68,6 +68,8 @@ class Config:
     eval_every: int = 20_000  # env steps between evaluations; 0 = only at the end
     eval_episodes: int = 4  # episodes per embedding sample
     eval_samples: int = 8  # embedding samples per task
+    checkpoint_every: int = 0  # env steps between full-state checkpoints; 0 = only the final one
+    checkpoint_keep: int = 3  # newest checkpoints kept
     run_dir: str = "runs"
     run_name: str = ""  # "" = <task>-<timestamp>
 
@@ -90,9 +92,9 @@ _CHOICES = {
 }
 _POSITIVE = (
     "total_env_steps", "latent_dim", "temperature", "num_envs", "replay_capacity", "batch_size", "seq_len",
-    "updates_per_iter", "chunk_iters", "target_period", "eval_episodes", "eval_samples", "lr_policy", "lr_q", "lr_inference",
+    "updates_per_iter", "chunk_iters", "target_period", "eval_episodes", "eval_samples", "checkpoint_keep", "lr_policy", "lr_q", "lr_inference",
 )
-_NON_NEGATIVE = ("eval_every", "z_period", "episode_length", "history", "learning_starts", "alpha1", "alpha2", "alpha3", "max_grad_norm", "seed")
+_NON_NEGATIVE = ("checkpoint_every", "eval_every", "z_period", "episode_length", "history", "learning_starts", "alpha1", "alpha2", "alpha3", "max_grad_norm", "seed")
 
 
 def validate(cfg: Config) -> None:

@@ -1,12 +1,19 @@
-"""The host-side training loop: build, run compiled chunks, evaluate, log.
+"""The host-side training loop: build, run compiled chunks, evaluate, log, checkpoint.
 
-Only logging, evaluation and files happen here; all training work is inside
-`Learner.step` (one compiled chunk of ``chunk_iters`` iterations).
+Only logging, evaluation, files and signals are handled here; all training
+work is inside `Learner.step` (one compiled chunk of ``chunk_iters``
+iterations). A run resumed from its newest valid checkpoint continues with
+bit-identical numbers on CPU (tests/test_pipeline.py): the metrics files are
+cut back to the checkpoint's chunk, and evaluation keys are fixed.
+SIGTERM/SIGINT finish the running chunk, save a checkpoint and exit cleanly.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import os
+import signal
 import time
 from pathlib import Path
 
@@ -14,11 +21,11 @@ import jax
 import numpy as np
 import yaml
 
-from skill_mjx import envs
-from skill_mjx.config import Config
+from skill_mjx import checkpoint, envs
+from skill_mjx.config import Config, ConfigError, from_dict
 from skill_mjx.evaluation import make_evaluator
 from skill_mjx.learner import Learner, TrainState, hparams_from, make_train_step
-from skill_mjx.metrics import MetricsWriter, Progress, to_python
+from skill_mjx.metrics import MetricsWriter, Progress, read_jsonl, to_python
 
 
 @dataclasses.dataclass
@@ -28,6 +35,7 @@ class RunResult:
     history: list[dict]
     evals: list[dict]
     run_dir: Path | None
+    interrupted: bool = False
 
 
 def _per_task(sums, counts):
@@ -37,62 +45,153 @@ def _per_task(sums, counts):
 def make_run_dir(config: Config) -> Path:
     name = config.run_name or f"{config.task}-{time.strftime('%Y%m%d-%H%M%S')}"
     run_dir = Path(config.run_dir) / name
-    run_dir.mkdir(parents=True, exist_ok=False)
-    (run_dir / "config.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
+    if run_dir.exists():
+        raise ConfigError(f"run folder {run_dir} exists already; pick another run_name or resume it")
+    run_dir.mkdir(parents=True)
+    write_run_config(run_dir, config)
     return run_dir
 
 
-def train(config: Config, *, write: bool = True, verbose: bool = True, num_chunks: int | None = None) -> RunResult:
+def write_run_config(run_dir: Path, config: Config) -> None:
+    """The resolved config, written atomically."""
+    tmp = Path(run_dir) / ".config.yaml.tmp"
+    tmp.write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
+    os.replace(tmp, Path(run_dir) / "config.yaml")
+
+
+def read_run_config(run_dir: str | Path) -> Config:
+    path = Path(run_dir) / "config.yaml"
+    if not path.is_file():
+        raise ConfigError(f"{run_dir} is not a run folder (no config.yaml)")
+    return from_dict(yaml.safe_load(path.read_text()) or {})
+
+
+def _cut_jsonl(path: Path, keep: int) -> list[dict]:
+    """Keep the first `keep` records of a JSONL file (atomically) and of its CSV twin."""
+    records = read_jsonl(path)[:keep] if path.exists() else []
+    tmp = path.with_suffix(".jsonl.tmp")
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in records))
+    os.replace(tmp, path)
+    csv = path.with_suffix(".csv")
+    if csv.exists():
+        lines = csv.read_text().splitlines(keepends=True)[: keep + 1] if keep else []
+        tmp = csv.with_suffix(".csv.tmp")
+        tmp.write_text("".join(lines))
+        os.replace(tmp, csv)
+    return records
+
+
+class _StopFlag:
+    """SIGTERM/SIGINT set a flag; the loop saves and exits after the running chunk."""
+
+    def __init__(self):
+        self.signal = None
+        self._old = {}
+
+    def __enter__(self):
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            try:
+                self._old[sig] = signal.signal(sig, self._handle)
+            except ValueError:  # not the main thread
+                pass
+        return self
+
+    def _handle(self, signum, frame):
+        self.signal = signum
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+def train(
+    config: Config,
+    *,
+    env=None,
+    write: bool = True,
+    verbose: bool = True,
+    num_chunks: int | None = None,
+    run_dir: str | Path | None = None,
+    resume: bool = False,
+) -> RunResult:
     """Train `config` to ``total_env_steps`` (or `num_chunks` chunks).
 
-    Everything that can fail on bad input (task name, sizes) fails before a
-    run folder is created.
+    env: the task to train on (default: the registered ``config.task``).
+    run_dir + resume: continue that run from its newest valid checkpoint.
+    Everything that can fail on bad input fails before a run folder is created.
     """
-    env = envs.make(config.task)
+    env = env if env is not None else envs.make(config.task)
     learner = make_train_step(config, env)
     episode_length = config.episode_length or env.episode_length
     evaluate = jax.jit(make_evaluator(learner.nets, env, episode_length, config.eval_episodes, config.eval_samples))
-    run_dir = make_run_dir(config) if write else None
+    state = learner.init(jax.random.PRNGKey(config.seed), hparams_from(config))
+    start_chunk, history, evals = 0, [], []
+    if resume:
+        run_dir = Path(run_dir)
+        if checkpoint.list_checkpoints(run_dir):
+            state, meta = checkpoint.restore(run_dir, jax.eval_shape(lambda: state), config)
+            start_chunk = int(meta["extra"]["chunk"])
+            if verbose:
+                print(f"resuming {run_dir} from checkpoint {meta['step']} (chunk {start_chunk})", flush=True)
+        history = _cut_jsonl(run_dir / "metrics.jsonl", start_chunk)
+        evals = _cut_jsonl(run_dir / "eval.jsonl", int(meta["extra"]["evals"]) if start_chunk else 0)
+    elif write:
+        run_dir = make_run_dir(config) if run_dir is None else Path(run_dir)
     writer = MetricsWriter(run_dir) if write else None
     eval_writer = MetricsWriter(run_dir, "eval") if write else None
 
-    state = learner.init(jax.random.PRNGKey(config.seed), hparams_from(config))
-    per_chunk = learner.env_steps_per_chunk
+    # env steps of the underlying task per chunk (a transfer macro step is z_period task steps)
+    per_chunk = learner.env_steps_per_chunk * getattr(env, "steps_per_action", 1)
     n_chunks = num_chunks if num_chunks is not None else max(1, -(-config.total_env_steps // per_chunk))
     eval_period = max(1, config.eval_every // per_chunk) if config.eval_every else n_chunks
+    ckpt_period = max(1, config.checkpoint_every // per_chunk) if config.checkpoint_every else n_chunks
     progress = Progress(n_chunks * per_chunk, env.task_names)
-    history, evals = [], []
     eval_key = jax.random.PRNGKey(10_000 + config.seed)
     last_eval = ""
-    for c in range(n_chunks):
-        t0 = time.perf_counter()
-        state, m = learner.step(state)
-        m = jax.device_get(m)
-        dt = time.perf_counter() - t0
-        steps = (c + 1) * per_chunk
-        record = {
-            "env_steps": steps,
-            "updates": int(state.updates),
-            "chunk_seconds": dt,
-            "env_steps_per_s": per_chunk / dt,
-            "return": _per_task(m["return_sum"], m["episodes"]),
-            "success": _per_task(m["success_sum"], m["episodes"]),
-            **{k: v for k, v in m.items() if k not in ("return_sum", "success_sum")},
-        }
-        record = to_python(record)
-        history.append(record)
-        if writer:
-            writer.write(record)
-        if (c + 1) % eval_period == 0 or c + 1 == n_chunks:
-            ev = jax.device_get(evaluate(state.params, state.norm, eval_key))
-            ev_record = to_python({"env_steps": steps, "success": ev["success"], "return": ev["return"]})
-            evals.append(ev_record)
-            if eval_writer:
-                eval_writer.write(ev_record)
-            last_eval = "eval success " + " ".join(f"{s:.2f}" for s in ev_record["success"])
-        if verbose:
-            progress.report(steps, record["env_steps_per_s"] if c else 0.0, record["return"], record["success"], last_eval)
-    return RunResult(learner, state, history, evals, run_dir)
+
+    def save(chunk: int):
+        if write:
+            checkpoint.save(run_dir, chunk * per_chunk, state, config,
+                            extra={"chunk": chunk, "evals": len(evals)}, keep=config.checkpoint_keep)
+
+    interrupted = False
+    with _StopFlag() as stop:
+        for c in range(start_chunk, n_chunks):
+            t0 = time.perf_counter()
+            state, m = learner.step(state)
+            m = jax.device_get(m)
+            dt = time.perf_counter() - t0
+            steps = (c + 1) * per_chunk
+            record = to_python({
+                "env_steps": steps,
+                "updates": int(state.updates),
+                "chunk_seconds": dt,
+                "env_steps_per_s": per_chunk / dt,
+                "return": _per_task(m["return_sum"], m["episodes"]),
+                "success": _per_task(m["success_sum"], m["episodes"]),
+                **{k: v for k, v in m.items() if k not in ("return_sum", "success_sum")},
+            })
+            history.append(record)
+            if writer:
+                writer.write(record)
+            if (c + 1) % eval_period == 0 or c + 1 == n_chunks:
+                ev = jax.device_get(evaluate(state.params, state.norm, eval_key))
+                ev_record = to_python({"env_steps": steps, "success": ev["success"], "return": ev["return"]})
+                evals.append(ev_record)
+                if eval_writer:
+                    eval_writer.write(ev_record)
+                last_eval = "eval success " + " ".join(f"{s:.2f}" for s in ev_record["success"])
+            if verbose:
+                progress.report(steps, record["env_steps_per_s"] if c > start_chunk else 0.0, record["return"],
+                                record["success"], last_eval)
+            if (c + 1) % ckpt_period == 0 or c + 1 == n_chunks or stop.signal is not None:
+                save(c + 1)
+            if stop.signal is not None:
+                interrupted = True
+                if verbose:
+                    print(f"stopped by signal {stop.signal} after chunk {c + 1}; checkpoint saved", flush=True)
+                break
+    return RunResult(learner, state, history, evals, run_dir, interrupted)
 
 
 def final_success(result: RunResult) -> np.ndarray:

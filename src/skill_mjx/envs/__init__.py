@@ -12,6 +12,7 @@ from __future__ import annotations
 import difflib
 from typing import Callable
 
+from skill_mjx.envs import scene as _scene  # noqa: F401  (first, quiet mjx import)
 from skill_mjx.envs.base import Env, State
 from skill_mjx.envs.wrappers import VmapEnv, wrap
 

@@ -12,9 +12,16 @@ import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import contextlib
+import io
+
 import jax
 import mujoco
-from mujoco import mjx
+
+# mujoco.mjx prints "Failed to import mujoco_warp" on stdout when the optional
+# warp backend is absent; we do not use it, so keep the console clean.
+with contextlib.redirect_stdout(io.StringIO()):
+    from mujoco import mjx
 
 ENVS_XML = Path(os.environ.get("SKILL_MJX_ENVS_XML", Path(__file__).resolve().parents[3] / "envs_xml"))
 

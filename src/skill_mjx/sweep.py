@@ -1,0 +1,116 @@
+"""Sweeps over the traced settings as ONE vmapped program on one device.
+
+A sweep file is data (YAML/TOML)::
+
+    base: pointmass-4goal.yaml      # optional: an experiment file, relative to this file
+    total_env_steps: 20000          # any config keys, applied to every point
+    grid:                           # axes: only traced settings (and the seed)
+      alpha2: [0.0, 0.01]
+      seed: [0, 1, 2]
+
+The grid's Cartesian product is stacked into one batch of `TrainState`s and
+trained with ``jax.jit(jax.vmap(learner.step))``: one compile, every point in
+lock-step. Each point gets ``points/<i>/metrics.jsonl`` and ``eval.jsonl``;
+``points.json`` lists the points and their final evaluation.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+from skill_mjx import envs
+from skill_mjx.config import ConfigError, from_dict, read_file
+from skill_mjx.evaluation import make_evaluator
+from skill_mjx.learner import hparams_from, make_train_step
+from skill_mjx.metrics import MetricsWriter, to_python
+from skill_mjx.train import make_run_dir
+
+TRACED = ("alpha1", "alpha2", "alpha3", "lr_policy", "lr_q", "lr_inference", "tau", "seed")
+
+
+def load_sweep(path: str | Path):
+    """-> (base Config, list of grid points as dicts). Raises ConfigError on bad input."""
+    path = Path(path)
+    data = read_file(path)
+    if not isinstance(data, dict):
+        raise ConfigError(f"sweep file {path} must be a mapping")
+    data = dict(data)
+    grid = data.pop("grid", None)
+    base_file = data.pop("base", None)
+    if not isinstance(grid, dict) or not grid:
+        raise ConfigError(f"sweep file {path} needs a non-empty 'grid' mapping of axes to lists")
+    values = read_file(path.parent / base_file) if base_file else {}
+    cfg = from_dict({**values, **data})
+    axes = {}
+    for key, vals in grid.items():
+        if key not in TRACED:
+            raise ConfigError(f"sweep axis {key!r} is not a traced setting; axes may be {', '.join(TRACED)}")
+        if not isinstance(vals, list) or not vals:
+            raise ConfigError(f"sweep axis {key!r} must be a non-empty list, got {vals!r}")
+        axes[key] = vals
+    points = [dict(zip(axes, combo)) for combo in itertools.product(*axes.values())]
+    for p in points:
+        from_dict(p, cfg)  # type and range checks of every point
+    return cfg, points
+
+
+def run_sweep(path: str | Path, write: bool = True, verbose: bool = True):
+    base, points = load_sweep(path)
+    env = envs.make(base.task)
+    learner = make_train_step(base, env)
+    configs = [from_dict(p, base) for p in points]
+    hps = jax.tree.map(lambda *xs: jnp.stack(xs), *[hparams_from(c) for c in configs])
+    keys = jnp.stack([jax.random.PRNGKey(c.seed) for c in configs])
+    states = jax.jit(jax.vmap(learner.init))(keys, hps)
+    step = jax.jit(jax.vmap(learner.step), donate_argnums=0)
+    episode_length = base.episode_length or env.episode_length
+    evaluate = jax.jit(jax.vmap(make_evaluator(learner.nets, env, episode_length, base.eval_episodes, base.eval_samples),
+                                in_axes=(0, 0, None)))
+    run_dir = make_run_dir(base.replace(run_name=base.run_name or f"sweep-{Path(path).stem}-{time.strftime('%Y%m%d-%H%M%S')}")) if write else None
+    writers = []
+    if write:
+        for i, p in enumerate(points):
+            d = run_dir / "points" / str(i)
+            d.mkdir(parents=True)
+            (d / "point.json").write_text(json.dumps(p))
+            writers.append((MetricsWriter(d), MetricsWriter(d, "eval")))
+    per_chunk = learner.env_steps_per_chunk
+    n_chunks = max(1, -(-base.total_env_steps // per_chunk))
+    eval_period = max(1, base.eval_every // per_chunk) if base.eval_every else n_chunks
+    eval_key = jax.random.PRNGKey(10_000)
+    finals = [None] * len(points)
+    for c in range(n_chunks):
+        t0 = time.perf_counter()
+        states, m = step(states)
+        m = jax.device_get(m)
+        dt = time.perf_counter() - t0
+        steps = (c + 1) * per_chunk
+        do_eval = (c + 1) % eval_period == 0 or c + 1 == n_chunks
+        ev = jax.device_get(evaluate(states.params, states.norm, eval_key)) if do_eval else None
+        for i in range(len(points)):
+            mi = {k: v[i] for k, v in m.items()}
+            ret = [float(s / n) if n else None for s, n in zip(mi["return_sum"], mi["episodes"])]
+            record = to_python({"env_steps": steps, "env_steps_per_s": per_chunk * len(points) / dt, "return": ret,
+                                **{k: v for k, v in mi.items() if k not in ("return_sum", "success_sum")}})
+            if writers:
+                writers[i][0].write(record)
+            if ev is not None:
+                finals[i] = to_python({"env_steps": steps, "success": ev["success"][i], "return": ev["return"][i]})
+                if writers:
+                    writers[i][1].write(finals[i])
+        if verbose:
+            print(f"[{100 * (c + 1) / n_chunks:5.1f}%] chunk {c + 1}/{n_chunks} | {len(points)} points | "
+                  f"{per_chunk * len(points) / dt:,.0f} env steps/s (all points)", flush=True)
+    summary = [{"point": p, **(f or {})} for p, f in zip(points, finals)]
+    if write:
+        (run_dir / "points.json").write_text(json.dumps(summary, indent=1))
+    if verbose:
+        for i, s in enumerate(summary):
+            print(f"point {i}: {s['point']} -> success {s.get('success')}")
+    return run_dir, summary, step

@@ -1,0 +1,207 @@
+"""Transfer (paper §5, §6.2): frozen skills + a learned controller over z.
+
+The pretrained policy π(a|s,z) and its observation statistics are frozen
+and closed over by `SkillEnv`, a macro-step env whose action is the
+controller's choice of z: each macro step holds z for ``z_period`` steps of
+the transfer task while the frozen policy acts with its mean action, and
+returns the summed task reward. The controller f(z|x) is then learned with
+the same compiled learner (`make_train_step`) as a flat agent
+(``embedding="none"``): its squashed-Gaussian "action" u ∈ [-1, 1]^k is
+mapped to z, and its critic is Q(x, z). x is the transfer task's
+observation plus its controller-only extras (e.g. a phase flag).
+
+Methods (DESIGN "Transfer"):
+* ``ours`` / ``noinference`` — u is mapped affinely onto the box that holds
+  the pretrained Gaussian embeddings (every task's mean ± 3 std), or onto
+  (0, 1) for the Bernoulli embedding;
+* ``taskid`` — the skills were pretrained on π(a|s,t) with one-hot t; z is
+  a relaxed task id, softmax(5·u) over the T pretraining tasks;
+* ``scratch`` — no skills: a flat policy on the transfer task (per step),
+  seeing the same x.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from skill_mjx import networks as nw
+from skill_mjx.envs import State
+from skill_mjx.losses import Networks
+
+METHODS = ("ours", "scratch", "taskid", "noinference")
+TASKID_LOGIT_SCALE = 5.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Skills:
+    """The frozen pieces of a pretraining run."""
+
+    nets: Networks
+    policy: Any  # policy params
+    embedding: Any  # embedding params
+    norm: nw.RunningStats
+
+
+def z_map(skills: Skills):
+    """(action_size, u ↦ z) for the controller over the skills' embedding space."""
+    spec = skills.nets.spec
+    if spec.kind == "taskid":
+        return skills.nets.num_tasks, lambda u: jax.nn.softmax(TASKID_LOGIT_SCALE * u, axis=-1)
+    if spec.kind == "bernoulli":
+        return spec.dim, lambda u: 0.5 * (u + 1.0)
+    if spec.kind == "gaussian":
+        dists = skills.nets.embed(skills.embedding, jnp.arange(skills.nets.num_tasks))
+        std = jnp.exp(dists.log_std)
+        lo = jnp.min(dists.mean - 3.0 * std, axis=0)
+        hi = jnp.max(dists.mean + 3.0 * std, axis=0)
+        centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        return spec.dim, lambda u: centre + half * u
+    raise ValueError(f"skills with embedding {spec.kind!r} cannot be transferred")
+
+
+def _x(env, state: State) -> jax.Array:
+    if getattr(env, "extras_size", 0):
+        return jnp.concatenate([state.obs, state.info["extras"]], -1)
+    return state.obs
+
+
+class ExtrasEnv:
+    """The transfer task with its extras appended to the observation (for ``scratch``)."""
+
+    def __init__(self, env):
+        self.env = env
+        self.name, self.action_size, self.num_tasks = env.name, env.action_size, env.num_tasks
+        self.task_names, self.episode_length = env.task_names, env.episode_length
+        self.obs_size = env.obs_size + getattr(env, "extras_size", 0)
+
+    def reset(self, key, task=None):
+        s = self.env.reset(key, task)
+        return s.replace(obs=_x(self.env, s))
+
+    def step(self, state, action):
+        inner = self.env.step(state.replace(obs=state.obs[: self.env.obs_size]), action)
+        return inner.replace(obs=_x(self.env, inner))
+
+
+class SkillEnv:
+    """Macro-step env over frozen skills: action u ↦ z, held for ``z_period`` steps."""
+
+    def __init__(self, env, skills: Skills, z_period: int):
+        if z_period <= 0:
+            raise ValueError(f"transfer z_period must be positive, got {z_period}")
+        self.env, self.skills, self.z_period = env, skills, int(z_period)
+        self.action_size, self._to_z = z_map(skills)
+        self.name, self.num_tasks, self.task_names = env.name, 1, env.task_names
+        self.obs_size = env.obs_size + getattr(env, "extras_size", 0)
+        self.episode_length = -(-env.episode_length // self.z_period)
+        self.steps_per_action = self.z_period  # budgets and rates count task steps
+
+    def skill_action(self, obs: jax.Array, z: jax.Array) -> jax.Array:
+        """The frozen policy's mean action for z."""
+        mean, _ = self.skills.nets.policy.apply(self.skills.policy, self.skills.norm.normalize(obs), z)
+        return jnp.tanh(mean)
+
+    def _wrap(self, inner: State, reward, success) -> State:
+        return State(
+            pipeline_state=inner.pipeline_state, obs=_x(self.env, inner), reward=reward, done=inner.done,
+            metrics={"success": success}, info={"task": jnp.zeros((), jnp.int32), "inner": inner},
+        )
+
+    def reset(self, key, task=None):
+        inner = self.env.reset(key, None)
+        zero = jnp.zeros((), jnp.float32)
+        return self._wrap(inner, zero, zero)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        z = self._to_z(action)
+
+        def body(inner, _):
+            nxt = self.env.step(inner, self.skill_action(inner.obs, z))
+            return nxt, (nxt.reward, nxt.metrics["success"])
+
+        inner, (rew, succ) = jax.lax.scan(body, state.info["inner"], None, length=self.z_period)
+        return self._wrap(inner, jnp.sum(rew), succ[-1])
+
+
+# ------------------------------------------------------------------ the driver
+
+
+def load_skills(run_dir):
+    """Restore a pretraining run's frozen pieces: (Skills, its Config)."""
+    from skill_mjx import checkpoint, envs
+    from skill_mjx.learner import hparams_from, make_train_step
+    from skill_mjx.train import read_run_config
+
+    cfg = read_run_config(run_dir)
+    env = envs.make(cfg.task)
+    learner = make_train_step(cfg, env)
+    target = jax.eval_shape(lambda: learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))
+    state, _ = checkpoint.restore(run_dir, target, cfg)
+    return Skills(learner.nets, state.params.policy, state.params.embedding, state.norm), cfg
+
+
+def check_method(method: str, pre_cfg) -> None:
+    """The pretraining run must be the one the method asks for."""
+    from skill_mjx.config import ConfigError
+
+    if method not in METHODS:
+        raise ConfigError(f"unknown transfer method {method!r}; choose one of {', '.join(METHODS)}")
+    if pre_cfg is None:
+        return
+    kind, alpha2 = pre_cfg.embedding, pre_cfg.alpha2
+    if method == "taskid" and kind != "taskid":
+        raise ConfigError(f"METHOD=taskid needs skills pretrained with embedding=taskid, this checkpoint has {kind!r}")
+    if method in ("ours", "noinference") and kind not in ("gaussian", "bernoulli"):
+        raise ConfigError(f"METHOD={method} needs a Gaussian or Bernoulli embedding, this checkpoint has {kind!r}")
+    if method == "noinference" and alpha2 != 0:
+        raise ConfigError(f"METHOD=noinference needs skills pretrained with alpha2=0, this checkpoint has alpha2={alpha2}")
+    if method == "ours" and alpha2 == 0:
+        raise ConfigError("METHOD=ours needs skills pretrained with alpha2>0 (alpha2=0 is the noinference baseline)")
+
+
+def transfer_env(family: str, method: str, skills: Skills | None, z_period: int):
+    """The env the transfer learner trains on."""
+    from skill_mjx import envs
+
+    env = envs.make(family, stage="transfer")
+    if method == "scratch":
+        return ExtrasEnv(env)
+    return SkillEnv(env, skills, z_period)
+
+
+def run_transfer(config, family: str, method: str, ckpt: str | None, **train_kw):
+    """Train the controller (or, for ``scratch``, a flat policy) on `family`'s transfer task.
+
+    `config` holds the transfer learner's settings; its ``z_period`` is the
+    controller's period (default 10 steps) and its embedding is forced to
+    ``none``.
+    """
+    from skill_mjx.config import ConfigError
+    from skill_mjx.envs import resolve
+    from skill_mjx.train import train
+
+    resolve(family, stage="transfer")
+    check_method(method, None)
+    skills, pre_cfg = (None, None)
+    if method != "scratch":
+        if not ckpt:
+            raise ConfigError(f"METHOD={method} needs CKPT=<pretraining run folder>")
+        skills, pre_cfg = load_skills(ckpt)
+        check_method(method, pre_cfg)
+        pre_family = {t: f for f, (t, _) in _families().items()}.get(pre_cfg.task, pre_cfg.task)
+        if pre_family != family:
+            raise ConfigError(f"checkpoint {ckpt} was pretrained on {pre_cfg.task!r} (family {pre_family!r}), not on family {family!r}")
+    z_period = config.z_period or 10
+    env = transfer_env(family, method, skills, z_period)
+    cfg = config.replace(embedding="none", z_period=0, task=env.name)
+    return train(cfg, env=env, **train_kw), skills
+
+
+def _families():
+    from skill_mjx.envs import FAMILIES
+
+    return FAMILIES

@@ -1,0 +1,145 @@
+"""Pretrain -> checkpoint -> resume / transfer, sweeps and the CLI's bad-input path."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+import yaml
+
+from skill_mjx import checkpoint
+from skill_mjx.config import Config
+from skill_mjx.learner import hparams_from
+from skill_mjx.train import train
+from skill_mjx.transfer import load_skills, run_transfer
+
+TINY = ["num_envs=4", "batch_size=8", "seq_len=4", "history=2", "chunk_iters=25", "learning_starts=40",
+        "replay_capacity=2000", "policy_hidden=[32,32]", "q_hidden=[32,32]", "inference_hidden=[32,32]",
+        "eval_episodes=1", "eval_samples=2", "eval_every=200"]
+CHUNK = 100  # env steps per chunk: 25 iterations x 4 envs
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def cli(*args, cwd=None):
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    return subprocess.run([sys.executable, "-m", "skill_mjx", *args], capture_output=True, text=True, cwd=cwd or ROOT, env=env)
+
+
+def _tiny(**kw):
+    from skill_mjx.config import from_dict, parse_overrides
+
+    return from_dict({**parse_overrides(TINY), **kw}, Config(task="pointmass-leftright"))
+
+
+def _leaves(tree):
+    return [np.asarray(x) for x in jax.tree.leaves(tree)]
+
+
+def _strip(records):
+    return [{k: v for k, v in r.items() if k not in ("chunk_seconds", "env_steps_per_s")} for r in records]
+
+
+@pytest.fixture(scope="module")
+def pretrained(tmp_path_factory):
+    """A tiny point-mass pretraining run of 4 chunks, through the CLI."""
+    root = tmp_path_factory.mktemp("runs")
+    res = cli("pretrain", "--task", "pointmass", *TINY, "total_env_steps=400", f"run_dir={root}", "run_name=pre")
+    assert res.returncode == 0, res.stderr
+    return root / "pre"
+
+
+def test_resume_in_new_process_is_bit_identical(tmp_path, pretrained):
+    straight = yaml.safe_load((pretrained / "config.yaml").read_text())
+    assert straight["total_env_steps"] == 400
+    # half the run, then a new process resumes it to the full length
+    res = cli("pretrain", "--task", "pointmass", *TINY, "total_env_steps=200", f"run_dir={tmp_path}", "run_name=half")
+    assert res.returncode == 0, res.stderr
+    assert checkpoint.list_checkpoints(tmp_path / "half") == [200]
+    res = cli("pretrain", "--resume", "--run", str(tmp_path / "half"), "total_env_steps=400")
+    assert res.returncode == 0, res.stderr
+    assert "resuming" in res.stdout
+    cfg = Config(**{**straight, "policy_hidden": tuple(straight["policy_hidden"]), "q_hidden": tuple(straight["q_hidden"]),
+                    "inference_hidden": tuple(straight["inference_hidden"])})
+    from skill_mjx import envs
+    from skill_mjx.learner import make_train_step
+
+    learner = make_train_step(cfg, envs.make(cfg.task))
+    target = jax.eval_shape(lambda: learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))
+    a, _ = checkpoint.restore(pretrained, target, cfg)
+    b, meta = checkpoint.restore(tmp_path / "half", target, cfg.replace(run_name="half", run_dir=str(tmp_path)))
+    assert meta["step"] == 400
+    for x, y in zip(_leaves(a), _leaves(b)):
+        np.testing.assert_array_equal(x, y)
+    from skill_mjx.metrics import read_jsonl
+
+    assert _strip(read_jsonl(pretrained / "metrics.jsonl")) == _strip(read_jsonl(tmp_path / "half" / "metrics.jsonl"))
+    assert read_jsonl(pretrained / "eval.jsonl") == read_jsonl(tmp_path / "half" / "eval.jsonl")
+
+
+def test_resume_refuses_to_change_the_architecture(pretrained):
+    res = cli("pretrain", "--resume", "--run", str(pretrained), "embedding=bernoulli")
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines() == ["error: cannot change embedding when resuming; only checkpoint_every, checkpoint_keep, total_env_steps"]
+
+
+def test_transfer_keeps_frozen_policy_bit_identical(tmp_path, pretrained):
+    skills_before, pre_cfg = load_skills(pretrained)
+    before = _leaves(skills_before.policy)
+    cfg = _tiny(total_env_steps=1000, z_period=10, history=0, run_dir=str(tmp_path), run_name="transfer")
+    result, skills = run_transfer(cfg, "pointmass", "ours", str(pretrained), verbose=False)
+    assert result.history[-1]["updates"] > 0
+    for x, y in zip(before, _leaves(skills.policy)):
+        np.testing.assert_array_equal(x, y)
+    # the transfer state holds only the controller: no tensor of the frozen skills is trained
+    assert result.state.params.policy["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0] == 5  # x = obs (4) + phase flag (1)
+    skills_after, _ = load_skills(pretrained)
+    for x, y in zip(before, _leaves(skills_after.policy)):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_transfer_cli_round_trip_and_method_checks(tmp_path, pretrained):
+    res = cli("transfer", "--task", "pointmass", "--method", "ours", "--ckpt", str(pretrained), *TINY,
+              "total_env_steps=1000", "history=0", f"run_dir={tmp_path}", "run_name=t")
+    assert res.returncode == 0, res.stderr
+    assert json.loads((tmp_path / "t" / "transfer.json").read_text())["method"] == "ours"
+    res = cli("transfer", "--task", "pointmass", "--method", "taskid", "--ckpt", str(pretrained))
+    assert res.returncode == 2 and "needs skills pretrained with embedding=taskid" in res.stderr
+    res = cli("transfer", "--task", "pointmass", "--method", "scratch", *TINY, "total_env_steps=500",
+              f"run_dir={tmp_path}", "run_name=s")
+    assert res.returncode == 0, res.stderr
+
+
+def test_sweep_one_point_per_axis(tmp_path):
+    sweep = tmp_path / "sweep.yaml"
+    sweep.write_text(yaml.safe_dump({
+        "task": "pointmass-leftright", **{k: yaml.safe_load(v) for k, v in (o.split("=") for o in TINY)},
+        "total_env_steps": 200, "run_dir": str(tmp_path), "run_name": "sw",
+        "grid": {"alpha1": [0.01], "alpha2": [0.0, 0.01], "alpha3": [0.05], "seed": [0]},
+    }))
+    res = cli("sweep", "--exp", str(sweep))
+    assert res.returncode == 0, res.stderr
+    points = json.loads((tmp_path / "sw" / "points.json").read_text())
+    assert [p["point"]["alpha2"] for p in points] == [0.0, 0.01]
+    assert all(len(p["success"]) == 2 for p in points)
+    assert (tmp_path / "sw" / "points" / "1" / "metrics.jsonl").read_text().count("\n") == 2
+
+
+@pytest.mark.parametrize("args,message", [
+    (["pretrain", "--task", "pointmass", "alpah2=0.1"], "unknown config key 'alpah2'; did you mean 'alpha2'?"),
+    (["pretrain", "--task", "pointmass", "alpha2=-1"], "alpha2 must be >= 0, got -1.0"),
+    (["pretrain", "--task", "pointmass", "batch_size=0"], "batch_size must be > 0, got 0"),
+    (["pretrain", "--task", "pointmass", "num_envs=many"], "num_envs must be an integer, got 'many'"),
+    (["pretrain", "--task", "pointmas"], "unknown task 'pointmas' (did you mean 'pointmass'?)"),
+    (["pretrain", "--config", "experiments/nope.yaml"], "experiment file not found: experiments/nope.yaml"),
+    (["sweep", "--exp", "experiments/nope.yaml"], "experiment file not found"),
+])
+def test_bad_input_is_one_line_and_writes_nothing(tmp_path, args, message):
+    res = cli(*args, *([f"run_dir={tmp_path}"] if args[0] == "pretrain" else []))
+    assert res.returncode == 2, res.stdout + res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], res.stderr
+    assert list(tmp_path.iterdir()) == []
