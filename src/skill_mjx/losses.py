@@ -133,23 +133,41 @@ def make_loss(nets: Networks):
         seg = jax.vmap(lambda o, e: segments(o, e, H, N))(obs_all, win.ep_step)  # [B, N, H+1, obs]
         p_sg = jax.tree.map(sg, params)
 
+        # Fresh embedding samples: z_v for bootstrapping where z is redrawn at s_{t+1}
+        # (no gradient), z_new for the SVG step (reparameterised, gradient reaches φ).
+        emb = nets.embed(params.embedding, task)
+        z_fresh = sg(nets.embed(p_sg.embedding, task).sample(k_zv))
+        z_new = emb.sample(k_actor_z)
+        z_next_drawn = win.z_drawn[:, H + 1 : H + N + 1] * (1.0 - win.boundary[:, cur])  # [B, N]
+        z_v = jnp.where(z_next_drawn[..., None] > 0, z_fresh, z)
+
+        # One policy call for its three uses (fewer, larger kernels): at (s_t, z_t) for
+        # H[π] and the trace ratio, at (s_{t+1}, z_v) for V, and at (s_t, z_new) for SVG.
+        p_out = nets.policy.apply(params.policy, jnp.stack([obs, next_obs, obs]), jnp.stack([z, z_v, z_new]))
+        (mean, mean_n, mean_a), (log_std, log_std_n, log_std_a) = (jnp.unstack(x) for x in p_out)
+        mean, log_std, mean_n, log_std_n = sg(mean), sg(log_std), sg(mean_n), sg(log_std_n)
+        _, _, logp_fresh = nw.tanh_gaussian_sample(k_ent, mean, log_std)
+        a_n, _, _ = nw.tanh_gaussian_sample(k_av, mean_n, log_std_n)
+        a_new, _, logp_new = nw.tanh_gaussian_sample(k_actor_a, mean_a, log_std_a)
+
+        # One vmapped Q call over four parameter sets: online Q(s,a) (critic), online Q
+        # without parameter gradient at (s, a_new, z_new) (SVG), target Q'(s_{t+1}, a_n)
+        # and Q'(s_t, a_t) (Retrace).
+        q_params = jax.tree.map(lambda *x: jnp.stack(x), params.q, p_sg.q, target_q, target_q)
+        q_all = jax.vmap(lambda p, o, a, zz: nets.q_value(p, o, a, zz, task))(
+            q_params, jnp.stack([obs, obs, next_obs, obs]), jnp.stack([act, a_new, a_n, act]),
+            jnp.stack([z, z_new, z_v, z]),
+        )
+        q_online, q_new, v_next, q_target_sa = jnp.unstack(q_all)  # each [B, N]
+        v_next, q_target_sa = sg(v_next), sg(q_target_sa)
+
+        # Inference q(z|a, s^H): one call; its value enters the reward without gradient.
+        log_q_live = nets.infer(params.inference, seg, act).log_prob(z)  # [B, N]
+        log_q = sg(log_q_live)
+
         # --- critic: Retrace on entropy-augmented rewards (Eq. 3, 4, 7) ---------------
         # r̂ = r + α2·log q(z|a,s^H) + α3·H[π(·|s,z)], current networks, no gradient.
-        log_q = nets.infer(p_sg.inference, seg, act).log_prob(z)  # [B, N]
-        mean, log_std = nets.policy.apply(p_sg.policy, obs, z)
-        _, _, logp_fresh = nw.tanh_gaussian_sample(k_ent, mean, log_std)
         r_hat = win.reward[:, cur] + hp.alpha2 * log_q - hp.alpha3 * logp_fresh  # [B, N]
-
-        # V(s_{t+1}) = E_{a~π} Q'(s_{t+1}, a; z, t); where z is redrawn at s_{t+1}
-        # (within the episode) the expectation is also over z ~ p(z|t).
-        z_next_drawn = win.z_drawn[:, H + 1 : H + N + 1] * (1.0 - win.boundary[:, cur])  # [B, N]
-        z_fresh = nets.embed(p_sg.embedding, task).sample(k_zv)
-        z_v = jnp.where(z_next_drawn[..., None] > 0, z_fresh, z)
-        mean_n, log_std_n = nets.policy.apply(p_sg.policy, next_obs, z_v)
-        a_n, _, _ = nw.tanh_gaussian_sample(k_av, mean_n, log_std_n)
-        v_next = nets.q_value(target_q, next_obs, a_n, z_v, task)  # [B, N]
-        q_target_sa = nets.q_value(target_q, obs, act, z, task)  # [B, N]
-
         # Trace weights c_t (t = 1..N-1): π/b for the action, p/b for z once per draw.
         log_pi = nw.tanh_gaussian_log_prob(act_raw, mean, log_std)
         log_pz = nets.embed(p_sg.embedding, task).log_prob(z)
@@ -161,20 +179,14 @@ def make_loss(nets: Networks):
         targets = jax.vmap(retrace_targets, in_axes=(0, 0, 0, 0, 0, None))(
             q_target_sa[:, 1:], v_next, r_hat, discount, log_rho, nets.retrace_lambda
         )
-        q_online = nets.q_value(params.q, obs, act, z, task)
         critic = _masked_mean((q_online - sg(targets)) ** 2, mask)
 
         # --- actor + embedding: SVG of Q + α3·H[π] + α1·H[p(z|t)] (Eq. 5, 14, 15) ------
-        emb = nets.embed(params.embedding, task)
-        z_new = emb.sample(k_actor_z)  # reparameterised, gradient reaches φ
-        mean_a, log_std_a = nets.policy.apply(params.policy, obs, z_new)
-        a_new, _, logp_new = nw.tanh_gaussian_sample(k_actor_a, mean_a, log_std_a)
-        q_new = nets.q_value(p_sg.q, obs, a_new, z_new, task)
         objective = q_new - hp.alpha3 * logp_new + hp.alpha1 * emb.entropy()
         actor = -_masked_mean(objective, mask)
 
         # --- inference: maximise log q(z|a, s^H) on replayed segments (Eq. 6) ----------
-        inference = -_masked_mean(nets.infer(params.inference, seg, act).log_prob(z), mask)
+        inference = -_masked_mean(log_q_live, mask)
 
         total = critic + actor + inference
         metrics = {

@@ -24,12 +24,12 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from skill_mjx import envs
+from skill_mjx import checkpoint, envs
 from skill_mjx.config import ConfigError, from_dict, read_file
 from skill_mjx.evaluation import make_evaluator
 from skill_mjx.learner import hparams_from, make_train_step
 from skill_mjx.metrics import MetricsWriter, to_python
-from skill_mjx.train import make_run_dir
+from skill_mjx.train import make_run_dir, write_run_config
 
 TRACED = ("alpha1", "alpha2", "alpha3", "lr_policy", "lr_q", "lr_inference", "tau", "seed")
 
@@ -60,8 +60,15 @@ def load_sweep(path: str | Path):
     return cfg, points
 
 
-def run_sweep(path: str | Path, write: bool = True, verbose: bool = True):
+def run_sweep(path: str | Path, write: bool = True, verbose: bool = True, run_dir: str | None = None,
+              overrides: dict | None = None):
+    """Train every grid point of the sweep file `path`; `run_dir` overrides the file's output root,
+    `overrides` (key -> value) any other base setting."""
     base, points = load_sweep(path)
+    if run_dir is not None:
+        base = base.replace(run_dir=str(run_dir))
+    if overrides:
+        base = from_dict(overrides, base)
     env = envs.make(base.task)
     learner = make_train_step(base, env)
     configs = [from_dict(p, base) for p in points]
@@ -73,13 +80,15 @@ def run_sweep(path: str | Path, write: bool = True, verbose: bool = True):
     evaluate = jax.jit(jax.vmap(make_evaluator(learner.nets, env, episode_length, base.eval_episodes, base.eval_samples),
                                 in_axes=(0, 0, None)))
     run_dir = make_run_dir(base.replace(run_name=base.run_name or f"sweep-{Path(path).stem}-{time.strftime('%Y%m%d-%H%M%S')}")) if write else None
-    writers = []
+    writers, point_dirs = [], []
     if write:
-        for i, p in enumerate(points):
+        for i, (p, c) in enumerate(zip(points, configs)):
             d = run_dir / "points" / str(i)
             d.mkdir(parents=True)
+            write_run_config(d, c)  # each point is a run folder of its own (transfer, plots)
             (d / "point.json").write_text(json.dumps(p))
             writers.append((MetricsWriter(d), MetricsWriter(d, "eval")))
+            point_dirs.append(d)
     per_chunk = learner.env_steps_per_chunk
     n_chunks = max(1, -(-base.total_env_steps // per_chunk))
     eval_period = max(1, base.eval_every // per_chunk) if base.eval_every else n_chunks
@@ -107,6 +116,10 @@ def run_sweep(path: str | Path, write: bool = True, verbose: bool = True):
         if verbose:
             print(f"[{100 * (c + 1) / n_chunks:5.1f}%] chunk {c + 1}/{n_chunks} | {len(points)} points | "
                   f"{per_chunk * len(points) / dt:,.0f} env steps/s (all points)", flush=True)
+    if write:  # a final full-state checkpoint per point
+        for i, (d, c) in enumerate(zip(point_dirs, configs)):
+            checkpoint.save(d, n_chunks * per_chunk, jax.tree.map(lambda x, i=i: x[i], states), c,
+                            extra={"chunk": n_chunks, "evals": -1}, keep=1)
     summary = [{"point": p, **(f or {})} for p, f in zip(points, finals)]
     if write:
         (run_dir / "points.json").write_text(json.dumps(summary, indent=1))

@@ -44,6 +44,7 @@ class Skills:
     policy: Any  # policy params
     embedding: Any  # embedding params
     norm: nw.RunningStats
+    inference: Any = None  # inference params (for analysis; not used by the controller)
 
 
 def z_map(skills: Skills):
@@ -141,7 +142,7 @@ def load_skills(run_dir):
     learner = make_train_step(cfg, env)
     target = jax.eval_shape(lambda: learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))
     state, _ = checkpoint.restore(run_dir, target, cfg)
-    return Skills(learner.nets, state.params.policy, state.params.embedding, state.norm), cfg
+    return Skills(learner.nets, state.params.policy, state.params.embedding, state.norm, state.params.inference), cfg
 
 
 def check_method(method: str, pre_cfg) -> None:

@@ -1,0 +1,14 @@
+# Reproduction on the GPU (docs/results.md): paper pointmass-leftright,
+# 3 seeds as one vmapped program:  python -m skill_mjx sweep --exp experiments/gpu-pointmass-leftright.yaml
+base: pointmass-leftright.yaml
+num_envs: 256
+batch_size: 256
+updates_per_iter: 1
+chunk_iters: 100
+total_env_steps: 2000000
+learning_starts: 10000
+eval_every: 200000
+eval_samples: 25
+eval_episodes: 4
+grid:
+  seed: [0, 1, 2]

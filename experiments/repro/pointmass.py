@@ -1,0 +1,122 @@
+"""Reproduce the paper's point-mass results (Fig. 2, Fig. 5) on the GPU, in one call.
+
+    python experiments/repro/pointmass.py --out $OUT [--only 4goal-gaussian,...]
+
+Runs each experiment as one vmapped sweep over seeds, then for every seed
+restores its final checkpoint and measures, with 100 embedding samples per
+task and the mean action:
+* which goals the trajectories end in (Fig. 2 left/middle: goals reached);
+* the KL between task embeddings over training (Fig. 2 right);
+* trajectories and the inference error |E q(z|a,s^H) − z| along them (Fig. 5).
+Writes ``<out>/pointmass-results.json`` and ``<out>/<exp>-trajectories.npz``
+(small); run folders stay under ``<out>/runs``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from skill_mjx import envs
+from skill_mjx.evaluation import rollout
+from skill_mjx.losses import segments
+from skill_mjx.metrics import read_jsonl
+from skill_mjx.sweep import run_sweep
+from skill_mjx.transfer import load_skills
+
+HERE = Path(__file__).resolve().parents[1]
+EXPERIMENTS = {
+    "4goal-gaussian": "gpu-pointmass-4goal-gaussian.yaml",
+    "4goal-bernoulli": "gpu-pointmass-4goal-bernoulli.yaml",
+    "4task-dup": "gpu-pointmass-4task-dup.yaml",
+    "leftright-inference": "gpu-pointmass-leftright.yaml",
+    "leftright-noinference": "gpu-pointmass-leftright-noinference.yaml",
+}
+N_SAMPLES = 100
+QUICK = {"num_envs": 8, "batch_size": 16, "total_env_steps": 1600, "learning_starts": 200, "eval_every": 0, "eval_samples": 2}
+
+
+def analyse_point(point_dir: Path, key):
+    skills, cfg = load_skills(point_dir)
+    env = envs.make(cfg.task)
+    nets, T = skills.nets, skills.nets.num_tasks
+    tasks = jnp.repeat(jnp.arange(T), N_SAMPLES)
+    z = jax.vmap(lambda k, t: nets.embed(skills.embedding, t).sample(k))(jax.random.split(key, T * N_SAMPLES), tasks)
+
+    def policy(obs, k):
+        mean, _ = nets.policy.apply(skills.policy, skills.norm.normalize(obs), z)
+        return jnp.tanh(mean)
+
+    ret, succ, traj = jax.jit(lambda k: rollout(env, policy, k, tasks, env.episode_length))(key)
+    traj = np.asarray(traj)  # [T*S, L+1, obs]
+    final = traj[:, -1, :2]
+    goals = np.asarray(env.goals).reshape(-1, 2)
+    dists = np.linalg.norm(final[:, None] - goals[None], axis=-1)
+    reached = np.where(dists.min(1) < env.goal_radius, dists.argmin(1), -1)  # goal index or -1
+    per_task_goals = {int(t): sorted({int(g) for g in reached[tasks == t] if g >= 0}) for t in range(T)}
+    # inference error along each trajectory (Fig. 5 top)
+    obs_n = skills.norm.normalize(jnp.asarray(traj))
+    L = traj.shape[1] - 1
+    H = nets.history
+    actions = jax.vmap(lambda o, zz: jnp.tanh(nets.policy.apply(skills.policy, o, jnp.broadcast_to(zz, (L, zz.shape[0])))[0]))(obs_n[:, :L], z)
+    pad = jnp.concatenate([jnp.repeat(obs_n[:, :1], H, 1), obs_n[:, :L]], 1)  # H copies of s_0 before the episode
+    ep_step = jnp.concatenate([jnp.zeros((H,), jnp.int32), jnp.arange(L)])
+    seg = jax.vmap(lambda o: segments(o, jnp.broadcast_to(ep_step, (o.shape[0],)), H, L))(pad)  # [n, L, H+1, obs]
+    q = nets.infer(skills.inference, seg, actions)
+    q_mean = q.mode() if hasattr(q, "logits") else q.mean
+    inf_err = np.asarray(jnp.mean(jnp.abs(q_mean - z[:, None]), -1))  # [n, L]
+    metrics = read_jsonl(point_dir / "metrics.jsonl")
+    kl = [r["embedding/kl"] for r in metrics]
+    return {
+        "task": cfg.task,
+        "embedding": cfg.embedding,
+        "seed": cfg.seed,
+        "success": [float(np.mean(np.asarray(succ)[np.asarray(tasks) == t])) for t in range(T)],
+        "goals_reached": per_task_goals,
+        "n_goals_reached": len({g for gs in per_task_goals.values() for g in gs}),
+        "final_kl": kl[-1],
+        "kl_steps": [r["env_steps"] for r in metrics],
+        "kl": kl,
+        "inference_error_mean": float(inf_err.mean()),
+        "trajectory_spread": float(np.mean(np.std(traj[:, :, :2], axis=0))),
+    }, {"traj": traj[:, :, :2].astype(np.float32), "tasks": np.asarray(tasks), "inf_err": inf_err.astype(np.float32)}
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--only", default="")
+    ap.add_argument("--quick", action="store_true", help="tiny CPU smoke run")
+    args = ap.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    names = [n for n in EXPERIMENTS if not args.only or n in args.only.split(",")]
+    results = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "experiments": {}}
+    path = out / "pointmass-results.json"
+    if path.exists():
+        results = json.loads(path.read_text())
+    for name in names:
+        t0 = time.perf_counter()
+        run_dir, summary, _ = run_sweep(HERE / EXPERIMENTS[name], verbose=False, run_dir=str(out / "runs"), overrides=QUICK if args.quick else None)
+        wall = time.perf_counter() - t0
+        points, arrays = [], {}
+        for i, d in enumerate(sorted((run_dir / "points").iterdir(), key=lambda p: int(p.name))):
+            res, arr = analyse_point(d, jax.random.PRNGKey(123))
+            points.append(res)
+            arrays.update({f"seed{res['seed']}_{k}": v for k, v in arr.items()})
+        np.savez_compressed(out / f"{name}-trajectories.npz", **arrays)
+        cfg = json.loads(json.dumps(summary))
+        results["experiments"][name] = {"file": EXPERIMENTS[name], "wall_s": wall, "sweep": cfg, "points": points}
+        path.write_text(json.dumps(results))
+        print(f"{name}: {wall:.0f}s  goals={[p['n_goals_reached'] for p in points]}  success={[p['success'] for p in points]}  "
+              f"inf_err={[round(p['inference_error_mean'], 3) for p in points]}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
