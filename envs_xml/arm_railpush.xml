@@ -1,9 +1,12 @@
 <!-- Rail-push family (paper §6.2): the shared arm scene plus a table (a mocap
-     box, parked out of the workspace for `raillift`) and a vertical rail: a
-     mocap body whose child "carriage" slides vertically, with the block welded
-     to it. While the weld is active (Data.eq_active) the block can only move up
-     and down (and keeps the rail's orientation); the task switches it off once
-     the block reaches table height. -->
+     box, parked out of the workspace for `raillift`) and a vertical rail along
+     the table's -y side: a "carriage" body that slides vertically, with the
+     block welded to it. While the weld is active (Data.eq_active) the block can
+     only move up and down (keeping its orientation); the task switches it off
+     once the block reaches table height. The rail stands at a fixed place: MJX
+     poses the children of mocap bodies from their model pose, so a carriage
+     cannot ride on a per-env mocap body; the rail's visible pole is a mocap
+     body of its own so that `tablepush` can park it. -->
 <mujoco model="arm_railpush">
   <include file="arm_robot.xml"/>
   <worldbody>
@@ -11,12 +14,12 @@
     <body name="table" mocap="true" pos="0.5 0.2 0.06">
       <geom name="table" type="box" size="0.14 0.12 0.06" rgba="0.95 0.95 0.95 1"/>
     </body>
-    <body name="rail" mocap="true" pos="0.5 0.051 0">
-      <geom name="rail" type="cylinder" size="0.004 0.1" pos="0 0 0.1" rgba="0.5 0.5 0.55 0.6" mass="0"/>
-      <body name="carriage" pos="0 0 0.025" gravcomp="1">
-        <joint name="carriage" type="slide" axis="0 0 1" damping="0.01"/>
-        <geom name="carriage" type="sphere" size="0.005" mass="0.01" rgba="0.5 0.5 0.55 0.6"/>
-      </body>
+    <body name="rail" mocap="true" pos="0.5 0.04 0">
+      <geom name="rail" type="cylinder" size="0.004 0.1" pos="0 0 0.1" rgba="0.5 0.5 0.55 0.6"/>
+    </body>
+    <body name="carriage" pos="0.5 0.04 0.025" gravcomp="1">
+      <joint name="carriage" type="slide" axis="0 0 1" damping="0.01"/>
+      <geom name="carriage" type="sphere" size="0.005" mass="0.01" rgba="0.5 0.5 0.55 0.6"/>
     </body>
   </worldbody>
   <equality>

@@ -93,6 +93,7 @@ def main():
     ap.add_argument("--out", required=True)
     ap.add_argument("--only", default="")
     ap.add_argument("--quick", action="store_true", help="tiny CPU smoke run")
+    ap.add_argument("--runs", default=None, help="where the run folders go (default <out>/runs)")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -103,7 +104,7 @@ def main():
         results = json.loads(path.read_text())
     for name in names:
         t0 = time.perf_counter()
-        run_dir, summary, _ = run_sweep(HERE / EXPERIMENTS[name], verbose=False, run_dir=str(out / "runs"), overrides=QUICK if args.quick else None)
+        run_dir, summary, _ = run_sweep(HERE / EXPERIMENTS[name], verbose=False, run_dir=args.runs or str(out / "runs"), overrides=QUICK if args.quick else None)
         wall = time.perf_counter() - t0
         points, arrays = [], {}
         for i, d in enumerate(sorted((run_dir / "points").iterdir(), key=lambda p: int(p.name))):
