@@ -1,5 +1,5 @@
 # Reproduction on the GPU (docs/results.md): paper pointmass-4task-dup,
-# 3 seeds as one vmapped program:  python -m skill_mjx sweep --exp experiments/gpu-pointmass-4task-dup.yaml
+# 3 alpha2 values x 3 seeds as one vmapped program:  python -m skill_mjx sweep --exp experiments/gpu-pointmass-4task-dup.yaml
 base: pointmass-4task-dup.yaml
 num_envs: 256
 batch_size: 256
@@ -11,4 +11,5 @@ eval_every: 200000
 eval_samples: 25
 eval_episodes: 4
 grid:
+  alpha2: [0.01, 0.1, 0.3]
   seed: [0, 1, 2]
