@@ -77,6 +77,7 @@ def analyse_point(point_dir: Path, key):
         "task": cfg.task,
         "embedding": cfg.embedding,
         "seed": cfg.seed,
+        "alpha2": cfg.alpha2,
         "success": [float(np.mean(np.asarray(succ)[np.asarray(tasks) == t])) for t in range(T)],
         "goals_reached": per_task_goals,
         "n_goals_reached": len({g for gs in per_task_goals.values() for g in gs}),
@@ -110,12 +111,12 @@ def main():
         for i, d in enumerate(sorted((run_dir / "points").iterdir(), key=lambda p: int(p.name))):
             res, arr = analyse_point(d, jax.random.PRNGKey(123))
             points.append(res)
-            arrays.update({f"seed{res['seed']}_{k}": v for k, v in arr.items()})
+            arrays.update({f"point{i}_{k}": v for k, v in arr.items()})
         np.savez_compressed(out / f"{name}-trajectories.npz", **arrays)
         cfg = json.loads(json.dumps(summary))
         results["experiments"][name] = {"file": EXPERIMENTS[name], "wall_s": wall, "sweep": cfg, "points": points}
         path.write_text(json.dumps(results))
-        print(f"{name}: {wall:.0f}s  goals={[p['n_goals_reached'] for p in points]}  success={[p['success'] for p in points]}  "
+        print(f"{name}: {wall:.0f}s  alpha2={[p['alpha2'] for p in points]}  goals={[p['n_goals_reached'] for p in points]}  success={[p['success'] for p in points]}  "
               f"inf_err={[round(p['inference_error_mean'], 3) for p in points]}", flush=True)
 
 

@@ -28,12 +28,13 @@ lwall (`arm_lwall.xml`): modes push, lift, lwall.
   +y sides), block on a ring of radius 0.2 around it at a uniform angle;
   sparse reward, success |block - goal| < 0.05.
 railpush (`arm_railpush.xml`): modes raillift, tablepush, railpush.
-  Table: top at z = 0.12, centre (0.5, 0.2), 28 x 24 cm. Rail at
-  (x ~ U[0.42, 0.58], 0.04) along the table's -y side, yaw ~ U[-pi/4, pi/4]; it
-  releases the block (eq_active off) once the block's centre reaches
-  z = 0.15 (its bottom 5 mm above the table top).
-  raillift: no table; block on the rail, on the floor; goal 0.16 above the
-  rail's foot; success z_block >= 0.15 (the release height); shaped with rise.
+  Table: top at z = 0.12, centre (0.5, 0.2), 28 x 24 cm. Rail at (0.5, 0.04),
+  along the table's -y side (fixed: see arm_railpush.xml); it releases the
+  block (eq_active off) once the block's centre reaches z = 0.15 (its bottom
+  5 mm above the table top).
+  raillift: no table; block on the rail, resting on the floor, axis-aligned;
+  goal 0.16 above the rail's foot; success z_block >= 0.15 (the release
+  height); shaped with rise.
   tablepush: no rail; block on the table 6-9 cm from its centre (uniform
   angle and yaw); goal the table centre; success |xy - centre| < 0.05 with the
   block on the table top; shaped with place.
@@ -212,12 +213,11 @@ class RailPush(Family):
         "lift_height": 0.16,
     }
     table_centre = (0.5, 0.2)
-    rail_y = 0.04
+    rail_xy = (0.5, 0.04)
     metric_names = ("success", "goal_distance", "table_contact")
 
     def __init__(self, mj_model):
         super().__init__(mj_model)
-        self.carriage_qpos = int(mj_model.jnt_qposadr[mj_model.joint("carriage").id])
         table = mj_model.geom("table").id
         robot_bodies = {mj_model.body(n).id for n in ("b_1", "b_2", "b_3", "b_4", "b_5", "b_6")}
         robot_bodies |= {b for b in range(mj_model.nbody) if mj_model.body(b).name.startswith("b_finger")}
@@ -225,26 +225,24 @@ class RailPush(Family):
         self.is_robot = jnp.asarray(np.isin(mj_model.geom_bodyid, list(robot_bodies)))
 
     def place(self, data, key, mode):
-        k_x, k_yaw, k_r, k_phi, k_byaw = jax.random.split(key, 5)
+        k_r, k_phi, k_yaw = jax.random.split(key, 3)
         top, c = self.thresholds["table_top"], jnp.asarray(self.table_centre)
-        rail_xy = jnp.stack([jax.random.uniform(k_x, (), minval=0.42, maxval=0.58), jnp.asarray(self.rail_y)])
-        rail_yaw = jax.random.uniform(k_yaw, (), minval=-jnp.pi / 4, maxval=jnp.pi / 4)
+        rail_xy = jnp.asarray(self.rail_xy)
         r = jax.random.uniform(k_r, (), minval=0.06, maxval=0.09)
         phi = jax.random.uniform(k_phi, (), minval=-jnp.pi, maxval=jnp.pi)
         on_table = c + r * jnp.stack([jnp.cos(phi), jnp.sin(phi)])
-        block_yaw = jax.random.uniform(k_byaw, (), minval=-jnp.pi, maxval=jnp.pi)
+        yaw = jax.random.uniform(k_yaw, (), minval=-jnp.pi, maxval=jnp.pi)
         on_rail = mode != 1
-        table_on = mode != 0
         block = jnp.where(on_rail, jnp.append(rail_xy, BLOCK_HALF), jnp.append(on_table, top + BLOCK_HALF))
-        quat = jnp.where(on_rail, yaw_quat(rail_yaw), yaw_quat(block_yaw))
-        table_goal = jnp.append(c, top + BLOCK_HALF)
-        goal = jnp.where(mode == 0, jnp.append(rail_xy, self.thresholds["lift_height"]), table_goal)
-        table = jnp.where(table_on, jnp.append(c, top / 2), jnp.asarray(PARK))
+        quat = jnp.where(on_rail, _IDENT, yaw_quat(yaw))  # the weld holds the carriage's (world) orientation
+        goal = jnp.where(
+            mode == 0, jnp.append(rail_xy, self.thresholds["lift_height"]), jnp.append(c, top + BLOCK_HALF)
+        )
+        table = jnp.where(mode != 0, jnp.append(c, top / 2), jnp.asarray(PARK))
         rail = jnp.where(on_rail, jnp.append(rail_xy, 0.0), jnp.asarray(PARK))
-        mocap = {"goal": (goal, _IDENT), "table": (table, _IDENT), "rail": (rail, yaw_quat(rail_yaw))}
-        data = self._write(data, block, quat, mocap, eq_active=jnp.reshape(on_rail, (1,)))
-        # the carriage (child of the rail, 0.025 above its foot) starts level with the block
-        return data.replace(qpos=data.qpos.at[self.carriage_qpos].set(jnp.where(on_rail, block[2] - BLOCK_HALF, 0.0)))
+        mocap = {"goal": (goal, _IDENT), "table": (table, _IDENT), "rail": (rail, _IDENT)}
+        # the carriage starts level with the block (its slide coordinate is 0 at the rail's foot)
+        return self._write(data, block, quat, mocap, eq_active=jnp.reshape(on_rail, (1,)))
 
     def before_substep(self, data, mode):
         """The rail lets the block go once it reaches table height (and never takes it back)."""
