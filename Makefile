@@ -47,3 +47,10 @@ video: $(STAMP)
 
 clean:
 	rm -rf $(VENV) .jax_cache
+
+.PHONY: plot
+plot: $(STAMP)
+	$(PY) -m skill_mjx.plots --run $(RUN) $(ARGS)
+
+bench: $(STAMP)
+	$(PY) bench/bench.py $(ARGS)
