@@ -39,6 +39,9 @@ EXPERIMENTS = {
     "leftright-noinference": "gpu-pointmass-leftright-noinference.yaml",
 }
 N_SAMPLES = 100
+# The CPU profile: the experiment files' grids at laptop scale (the CPU defaults of experiments/*.yaml).
+CPU = {"num_envs": 16, "batch_size": 32, "total_env_steps": 60000, "learning_starts": 1000, "eval_every": 20000,
+       "eval_samples": 8}
 QUICK = {"num_envs": 8, "batch_size": 16, "total_env_steps": 1600, "learning_starts": 200, "eval_every": 0, "eval_samples": 2}
 
 
@@ -94,6 +97,7 @@ def main():
     ap.add_argument("--out", required=True)
     ap.add_argument("--only", default="")
     ap.add_argument("--quick", action="store_true", help="tiny CPU smoke run")
+    ap.add_argument("--cpu", action="store_true", help="laptop-scale settings (docs/results.md, CPU rows)")
     ap.add_argument("--runs", default=None, help="where the run folders go (default <out>/runs)")
     args = ap.parse_args()
     out = Path(args.out)
@@ -105,7 +109,7 @@ def main():
         results = json.loads(path.read_text())
     for name in names:
         t0 = time.perf_counter()
-        run_dir, summary, _ = run_sweep(HERE / EXPERIMENTS[name], verbose=False, run_dir=args.runs or str(out / "runs"), overrides=QUICK if args.quick else None)
+        run_dir, summary, _ = run_sweep(HERE / EXPERIMENTS[name], verbose=False, run_dir=args.runs or str(out / "runs"), overrides=QUICK if args.quick else CPU if args.cpu else None)
         wall = time.perf_counter() - t0
         points, arrays = [], {}
         for i, d in enumerate(sorted((run_dir / "points").iterdir(), key=lambda p: int(p.name))):

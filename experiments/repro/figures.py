@@ -1,0 +1,76 @@
+"""Figures and the summary table for docs/results.md from experiments/repro/pointmass.py's output.
+
+    python experiments/repro/figures.py --results DIR --out docs/figures --tag cpu
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from skill_mjx.envs import pointmass  # noqa: E402
+
+GOALS = [pointmass.UP, pointmass.RIGHT, pointmass.DOWN, pointmass.LEFT]
+
+
+def trajectories(results: dict, name: str, npz: Path, out: Path, tag: str) -> Path:
+    exp = results["experiments"][name]
+    arrays = np.load(npz)
+    points = exp["points"]
+    cols = min(3, len(points))
+    rows = -(-len(points) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.7 * rows + 0.4), squeeze=False)
+    for ax in axes.flat[len(points):]:
+        ax.axis("off")
+    for i, (ax, p) in enumerate(zip(axes.flat, points)):
+        traj = arrays[f"point{i}_traj"]
+        for g in GOALS:
+            ax.add_patch(plt.Circle(g, pointmass.GOAL_RADIUS, color="0.85"))
+        for tr in traj:
+            ax.plot(tr[:, 0], tr[:, 1], lw=0.6, alpha=0.5)
+        ax.set_xlim(-1, 1)
+        ax.set_ylim(-1, 1)
+        ax.set_aspect("equal")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_title(f"α2={p['alpha2']} seed {p['seed']}\n{p['n_goals_reached']} goal(s)", fontsize=8)
+    fig.suptitle(f"{name}: 100 embedding samples per task,\nmean actions ({tag})", fontsize=9)
+    fig.tight_layout()
+    path = out / f"{name}-{tag}.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def table(results: dict) -> str:
+    rows = ["| experiment | α2 | seed | success per task | goals reached | inference error |", "| --- | --- | --- | --- | --- | --- |"]
+    for name, exp in results["experiments"].items():
+        for p in exp["points"]:
+            succ = " / ".join(f"{s:.2f}" for s in p["success"])
+            rows.append(f"| {name} | {p['alpha2']} | {p['seed']} | {succ} | {p['n_goals_reached']} | {p['inference_error_mean']:.3f} |")
+    return "\n".join(rows)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--results", required=True)
+    ap.add_argument("--out", default="docs/figures")
+    ap.add_argument("--tag", default="cpu")
+    args = ap.parse_args()
+    res_dir, out = Path(args.results), Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = json.loads((res_dir / "pointmass-results.json").read_text())
+    for name in results["experiments"]:
+        print(trajectories(results, name, res_dir / f"{name}-trajectories.npz", out, args.tag))
+    print(table(results))
+
+
+if __name__ == "__main__":
+    main()
