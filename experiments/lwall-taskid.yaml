@@ -1,0 +1,22 @@
+# Baseline taskid (paper §6.2 ii): the lwall skills pretrained on π(a|s,t), one-hot t in place of z.
+# z is redrawn every 50 steps (paper Fig. 3). Table 1's minibatch is per worker (16 workers);
+# we use one batch of 256 sequences on the GPU.
+task: lwall-pretrain
+embedding: taskid
+latent_dim: 3
+z_period: 50
+num_envs: 1024
+batch_size: 256
+seq_len: 10
+replay_capacity: 100000
+gamma: 0.99
+alpha1: 1.0e-4
+alpha2: 1.0e-5
+alpha3: 1.0e-4
+lr_policy: 1.0e-4
+lr_q: 1.0e-4
+lr_inference: 1.0e-4
+total_env_steps: 20000000
+learning_starts: 20000
+eval_every: 1000000
+checkpoint_every: 2000000

@@ -1,0 +1,22 @@
+# Baseline noinference (paper §6.2 iii): the railpush skills pretrained without the inference regularisation.
+# z is redrawn every 50 steps (paper Fig. 3). Table 1's minibatch is per worker (16 workers);
+# we use one batch of 256 sequences on the GPU.
+task: railpush-pretrain
+embedding: gaussian
+latent_dim: 3
+z_period: 50
+num_envs: 1024
+batch_size: 256
+seq_len: 10
+replay_capacity: 100000
+gamma: 0.99
+alpha1: 1.0e-4
+alpha2: 0.0
+alpha3: 1.0e-4
+lr_policy: 1.0e-4
+lr_q: 1.0e-4
+lr_inference: 1.0e-4
+total_env_steps: 20000000
+learning_starts: 20000
+eval_every: 1000000
+checkpoint_every: 2000000
