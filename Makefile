@@ -54,3 +54,17 @@ plot: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) bench/bench.py $(ARGS)
+
+# TASK has a default above; pass --task only when it is given (make eval RUN=... TASK=...)
+TASK_GIVEN = $(filter-out default file,$(origin TASK))
+
+.PHONY: eval explore
+eval: $(STAMP)
+	$(PY) -m skill_mjx.evaluate_cli --run $(RUN) $(if $(TASK_GIVEN),--task $(TASK)) $(ARGS)
+
+explore: $(STAMP)
+	$(PY) -m skill_mjx.explore --run $(RUN) $(if $(TASK_GIVEN),--task $(TASK)) $(ARGS)
+
+.PHONY: soak
+soak: $(STAMP)
+	$(PY) tests/soak.py $(ARGS)

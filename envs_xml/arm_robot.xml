@@ -22,7 +22,7 @@
   <size memory="1M"/>
   <visual>
     <global offwidth="640" offheight="480"/>
-    <headlight ambient="0.4 0.4 0.4" diffuse="0.6 0.6 0.6"/>
+    <headlight ambient="0.5 0.5 0.5" diffuse="0.7 0.7 0.7"/>
   </visual>
 
   <default>
@@ -55,7 +55,7 @@
 
   <worldbody>
     <light name="top" pos="0.4 0 2.0" dir="0 0 -1" diffuse="0.6 0.6 0.6"/>
-    <camera name="front" pos="1.3 -0.9 0.8" xyaxes="0.727 0.687 0 -0.338 0.358 0.871"/>
+    <camera name="front" fovy="38" pos="1.35 -1.0 0.95" xyaxes="0.7071 0.7071 0 -0.3313 0.3313 0.8834"/>
     <geom name="floor" type="plane" size="1.5 1.5 0.05" material="grid" friction="0.8 0.005 0.0001"/>
 
     <!-- gravcomp: the arm's weight is compensated as in Kinova's torque mode, so

@@ -12,7 +12,7 @@
     </body>
     <!-- where the spring is tied to the ground (the block's start) -->
     <body name="anchor" mocap="true" pos="0 0 -1">
-      <site name="anchor" type="cylinder" size="0.012 0.002" rgba="0.9 0.8 0.1 1"/>
+      <site name="anchor" type="cylinder" size="0.012 0.002" pos="0 0 -0.023" rgba="0.9 0.8 0.1 1"/>
     </body>
   </worldbody>
   <contact>

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import warnings
 from pathlib import Path
 
 from skill_mjx.config import ConfigError, from_dict, load, parse_overrides
@@ -83,6 +84,20 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def _drop_closed_loop_callbacks(hook):
+    """After a failed checkpoint write (e.g. a full disk), orbax/tensorstore callbacks of the abandoned
+    writes reach an event loop already closed and end up here ("Event loop is closed"): harmless,
+    and they would spoil the one-line error. Everything else goes to `hook`."""
+
+    def filtered(unraisable):
+        if isinstance(unraisable.exc_value, RuntimeError) and str(unraisable.exc_value) == "Event loop is closed":
+            return
+        hook(unraisable)
+
+    filtered.skill_mjx = True
+    return filtered
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="skill_mjx", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -104,14 +119,28 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--exp", required=True, help="sweep file (.yaml/.toml)")
     s.set_defaults(func=cmd_sweep)
     args = parser.parse_args(argv)
-    from skill_mjx.checkpoint import CheckpointError
+    if not getattr(sys.unraisablehook, "skill_mjx", False):  # kept until exit: such callbacks come late too
+        sys.unraisablehook = _drop_closed_loop_callbacks(sys.unraisablehook)
+    from skill_mjx.checkpoint import CheckpointError, CheckpointWarning
     from skill_mjx.envs import UnknownTaskError
+    from skill_mjx.envs.scene import UnsafeSceneError
 
-    try:
-        return args.func(args)
-    except (ConfigError, UnknownTaskError, CheckpointError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    with warnings.catch_warnings():
+        show = warnings.showwarning
+
+        def one_line(message, category, *rest, **kw):  # "warning: checkpoint 120 is corrupt (...); falling back to 100"
+            if issubclass(category, CheckpointWarning):
+                print(f"warning: {message}", file=sys.stderr, flush=True)
+            else:
+                show(message, category, *rest, **kw)
+
+        warnings.showwarning = one_line
+        warnings.simplefilter("always", CheckpointWarning)  # one line per skipped checkpoint, every time
+        try:
+            return args.func(args)
+        except (ConfigError, UnknownTaskError, CheckpointError, UnsafeSceneError, OSError) as e:  # OSError: e.g. a full disk
+            print(f"error: {e}", file=sys.stderr)
+            return 2
 
 
 if __name__ == "__main__":

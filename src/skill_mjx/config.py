@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 import tomllib
 import typing
 from pathlib import Path
@@ -97,7 +98,26 @@ _POSITIVE = (
 _NON_NEGATIVE = ("checkpoint_every", "eval_every", "z_period", "episode_length", "history", "learning_starts", "alpha1", "alpha2", "alpha3", "max_grad_norm", "seed")
 
 
+_INT_LIMIT = 2**31  # ints end up as int32 on the device (and seed in PRNGKey)
+
+
+def _show(value: Any) -> str:
+    """A short repr for messages (huge integers have no decimal repr beyond 4300 digits)."""
+    try:
+        text = repr(value)
+    except ValueError:
+        return f"<an integer of {value.bit_length()} bits>" if isinstance(value, int) else f"<a {type(value).__name__}>"
+    return text if len(text) <= 200 else text[:200] + "..."
+
+
 def validate(cfg: Config) -> None:
+    for name, hint in _HINTS.items():  # checked first: later messages print these values
+        value = getattr(cfg, name)
+        if hint is float and not math.isfinite(value):
+            raise ConfigError(f"{name} must be a finite number, got {value}")
+        for v in value if isinstance(value, tuple) else (value,):
+            if isinstance(v, int) and not -_INT_LIMIT < v < _INT_LIMIT:
+                raise ConfigError(f"{name} must be between -2**31 and 2**31, got {_show(v)}")
     for name, choices in _CHOICES.items():
         if getattr(cfg, name) not in choices:
             raise ConfigError(f"{name}={getattr(cfg, name)!r} is not one of {', '.join(choices)}")
@@ -130,8 +150,8 @@ def _coerce(name: str, value: Any) -> Any:
     if isinstance(value, str) and hint is not str:
         try:
             value = yaml.safe_load(value)  # "1e-4" -> float, "[64, 64]" -> list, "true" -> bool
-        except yaml.YAMLError as e:
-            raise ConfigError(f"{name}: cannot parse {value!r}") from e
+        except (yaml.YAMLError, RecursionError, ValueError) as e:  # ValueError: an integer of > 4300 digits
+            raise ConfigError(f"{name}: cannot parse {_show(value)}") from e
         if hint is float and isinstance(value, str):
             try:
                 value = float(value)
@@ -139,23 +159,26 @@ def _coerce(name: str, value: Any) -> Any:
                 pass
     if hint is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{name} must be true or false, got {value!r}")
+            raise ConfigError(f"{name} must be true or false, got {_show(value)}")
         return value
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{name} must be an integer, got {value!r}")
+            raise ConfigError(f"{name} must be an integer, got {_show(value)}")
         return value
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{name} must be a number, got {value!r}")
-        return float(value)
+            raise ConfigError(f"{name} must be a number, got {_show(value)}")
+        try:
+            return float(value)
+        except OverflowError as e:  # an integer beyond the float range
+            raise ConfigError(f"{name} must be a finite number, got {_show(value)}") from e
     if hint is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{name} must be a string, got {value!r}")
+            raise ConfigError(f"{name} must be a string, got {_show(value)}")
         return value
     # tuple[int, ...]
     if not isinstance(value, (list, tuple)) or any(isinstance(v, bool) or not isinstance(v, int) for v in value):
-        raise ConfigError(f"{name} must be a list of integers, got {value!r}")
+        raise ConfigError(f"{name} must be a list of integers, got {_show(value)}")
     return tuple(value)
 
 
@@ -173,7 +196,7 @@ def from_dict(values: dict[str, Any], base: Config | None = None) -> Config:
     changes = {}
     for name, value in values.items():
         if not isinstance(name, str):
-            raise ConfigError(f"config keys must be strings, got {name!r}")
+            raise ConfigError(f"config keys must be strings, got {_show(name)}")
         _check_key(name)
         changes[name] = _coerce(name, value)
     try:
@@ -200,17 +223,19 @@ def read_file(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"experiment file not found: {path}")
-    text = path.read_text()
     try:
-        if path.suffix == ".toml":
-            data = tomllib.loads(text)
-        elif path.suffix in (".yaml", ".yml"):
-            data = yaml.safe_load(text)
-        else:
-            raise ConfigError(f"experiment file {path} must end in .yaml, .yml or .toml")
-    except (yaml.YAMLError, tomllib.TOMLDecodeError) as e:
-        first = str(e).strip().splitlines()[0]
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"cannot read experiment file {path}: {e}") from e
+    if path.suffix not in (".toml", ".yaml", ".yml"):
+        raise ConfigError(f"experiment file {path} must end in .yaml, .yml or .toml")
+    try:
+        data = tomllib.loads(text) if path.suffix == ".toml" else yaml.safe_load(text)
+    except (yaml.YAMLError, ValueError) as e:  # TOMLDecodeError is a ValueError; so is an integer of > 4300 digits
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
         raise ConfigError(f"cannot parse {path}: {first}") from e
+    except RecursionError as e:
+        raise ConfigError(f"cannot parse {path}: nested too deeply") from e
     return {} if data is None else data
 
 

@@ -43,6 +43,9 @@ class MetricsWriter:
         self.jsonl = Path(run_dir) / f"{name}.jsonl"
         self.csv = Path(run_dir) / f"{name}.csv"
         self._columns: list[str] | None = None
+        if self.csv.is_file():  # a resumed run appends to the rows kept, under their header
+            with self.csv.open(newline="") as f:
+                self._columns = next(csv.reader(f), None)
 
     def write(self, record: dict[str, Any]) -> None:
         record = to_python(record)

@@ -11,7 +11,9 @@ SIGTERM/SIGINT finish the running chunk, save a checkpoint and exit cleanly.
 from __future__ import annotations
 
 import dataclasses
+import errno
 import json
+import logging
 import os
 import signal
 import time
@@ -21,11 +23,11 @@ import jax
 import numpy as np
 import yaml
 
-from skill_mjx import checkpoint, envs
-from skill_mjx.config import Config, ConfigError, from_dict
+from skill_mjx import checkpoint, envs, tblog
+from skill_mjx.config import Config, ConfigError, from_dict, read_file
 from skill_mjx.evaluation import make_evaluator
 from skill_mjx.learner import Learner, TrainState, hparams_from, make_train_step
-from skill_mjx.metrics import MetricsWriter, Progress, read_jsonl, to_python
+from skill_mjx.metrics import MetricsWriter, Progress, to_python
 
 
 @dataclasses.dataclass
@@ -38,6 +40,10 @@ class RunResult:
     interrupted: bool = False
 
 
+class CheckpointSaveError(checkpoint.CheckpointError):
+    """A checkpoint could not be written (e.g. the disk is full); training stopped, older checkpoints are intact."""
+
+
 def _per_task(sums, counts):
     return [float(s / c) if c > 0 else None for s, c in zip(sums, counts)]
 
@@ -47,7 +53,10 @@ def make_run_dir(config: Config) -> Path:
     run_dir = Path(config.run_dir) / name
     if run_dir.exists():
         raise ConfigError(f"run folder {run_dir} exists already; pick another run_name or resume it")
-    run_dir.mkdir(parents=True)
+    try:
+        run_dir.mkdir(parents=True)
+    except (OSError, ValueError) as e:  # ValueError: a NUL byte in the name
+        raise ConfigError(f"cannot create run folder {run_dir}: {e}") from e
     write_run_config(run_dir, config)
     return run_dir
 
@@ -63,12 +72,14 @@ def read_run_config(run_dir: str | Path) -> Config:
     path = Path(run_dir) / "config.yaml"
     if not path.is_file():
         raise ConfigError(f"{run_dir} is not a run folder (no config.yaml)")
-    return from_dict(yaml.safe_load(path.read_text()) or {})
+    return from_dict(read_file(path))  # data only; a garbled file is a ConfigError
 
 
 def _cut_jsonl(path: Path, keep: int) -> list[dict]:
     """Keep the first `keep` records of a JSONL file (atomically) and of its CSV twin."""
-    records = read_jsonl(path)[:keep] if path.exists() else []
+    # Only the first `keep` lines are parsed: a line torn by a kill after the checkpoint is dropped.
+    lines = [line for line in path.read_text().splitlines() if line.strip()][:keep] if path.exists() else []
+    records = [json.loads(line) for line in lines]
     tmp = path.with_suffix(".jsonl.tmp")
     tmp.write_text("".join(json.dumps(r) + "\n" for r in records))
     os.replace(tmp, path)
@@ -139,6 +150,7 @@ def train(
         run_dir = make_run_dir(config) if run_dir is None else Path(run_dir)
     writer = MetricsWriter(run_dir) if write else None
     eval_writer = MetricsWriter(run_dir, "eval") if write else None
+    writer, eval_writer = tblog.with_tensorboard(writer, eval_writer, env.task_names)  # + TensorBoard event files
 
     # env steps of the underlying task per chunk (a transfer macro step is z_period task steps)
     per_chunk = learner.env_steps_per_chunk * getattr(env, "steps_per_action", 1)
@@ -150,9 +162,25 @@ def train(
     last_eval = ""
 
     def save(chunk: int):
-        if write:
+        if not write:
+            return
+        absl_logger = logging.getLogger("absl")  # orbax logs its own traceback of a failed write
+        level = absl_logger.level
+        absl_logger.setLevel(logging.CRITICAL)
+        try:
             checkpoint.save(run_dir, chunk * per_chunk, state, config,
                             extra={"chunk": chunk, "evals": len(evals)}, keep=config.checkpoint_keep)
+        except Exception as e:  # OSError from our writes; tensorstore errors (ValueError) from orbax's
+            full = (isinstance(e, OSError) and e.errno == errno.ENOSPC) or "No space left on device" in str(e)
+            first = (str(e).strip().splitlines() or [""])[0][:300]
+            reason = "no space left on device" if full else f"{type(e).__name__}: {first}"
+            kept = checkpoint.list_checkpoints(run_dir)
+            raise CheckpointSaveError(
+                f"could not save checkpoint {chunk * per_chunk} in {checkpoint.checkpoint_dir(run_dir)} ({reason}); "
+                f"training stopped after chunk {chunk}; newest intact checkpoint: {kept[-1] if kept else 'none'}"
+            ) from e
+        finally:
+            absl_logger.setLevel(level)
 
     interrupted = False
     with _StopFlag() as stop:

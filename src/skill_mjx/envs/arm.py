@@ -43,7 +43,6 @@ import functools
 import jax
 import jax.numpy as jnp
 import mujoco
-import numpy as np
 from mujoco import mjx
 
 from skill_mjx.envs import arm_tasks
@@ -162,7 +161,7 @@ class ArmEnv:
 
     def reset(self, key: jax.Array) -> State:
         k_task, k_layout = jax.random.split(key)
-        task = jax.random.randint(k_task, (), 0, self.num_tasks)
+        task = jax.random.randint(k_task, (), 0, self.num_tasks, dtype=jnp.int32)
         mode = self.task_mode[task]
         data = self.family.place(self.data0, k_layout, mode)
         zero = jnp.zeros((), jnp.float32)

@@ -1,0 +1,1200 @@
+#!/usr/bin/env python
+"""`make bench`: our training speed against the raw simulator and against Brax SAC.
+
+One command runs every measurement and writes ``<out>/benchmarks.md`` (tables,
+card, versions, the command) and ``<out>/benchmarks.json`` (every raw
+number); the short table is printed last. Sections:
+
+* train   -- env steps/s of full training (acting, replay insert, sampling,
+             updates: `Learner.step`, one compiled chunk) at a stated replay
+             ratio RR = updates_per_iter * batch_size * seq_len / num_envs, and
+             learner updates/s; compile time (AOT lower + compile of the chunk),
+             peak GPU memory.
+* raw     -- env steps/s of the same task with uniform random actions at the
+             same env count: bare ``env.step`` (the ceiling) and the
+             learner-facing wrapped env (episode limit, guard, auto-reset).
+* brax    -- Brax SAC (``brax.training.agents.sac.train``) on the same task
+             through bench/brax_adapter.py at the same env count, batch
+             (B*N transitions) and replay ratio: env steps/s and updates/s of
+             its steady epochs, time to its first evaluation.
+* learner -- updates/s of our update alone (replay pre-filled, Table 1
+             networks) at batch 256 x N=10, and sampled transitions/s at 4096 x 10.
+* solve   -- wall time, compile included, until pointmass-4goal reaches eval
+             success >= 0.9, ours vs Brax SAC.
+
+Every measurement job runs in its own subprocess (a crash, an out-of-memory
+or a timeout loses only that job; peak memory is per job) under one overall
+time budget (``--budget-s``); jobs that do not fit are listed as skipped.
+Results merge into an existing ``benchmarks.json`` of the same card: running
+the same command again runs only what is missing (``--fresh`` starts over).
+
+Usage (repo root)::
+
+    python bench/bench.py [--quick] [--sizes 1024,4096,16384] [--families pointmass,railpush]
+                          [--sections train,raw,brax,learner,solve] [--rr 1,32] [--no-brax]
+                          [--out DIR] [--budget-s 480] [--measure-s 8] [--fresh]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import os
+import shlex
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import traceback
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))  # runs without `pip install -e .` (GPU machine: PYTHONPATH)
+sys.path.insert(0, str(ROOT / "bench"))
+
+FAMILY_TASK = {"pointmass": "pointmass-leftright", "railpush": "railpush-pretrain"}
+ARM_FAMILIES = ("railpush", "springwall", "lwall")
+SEQ_LEN = 10  # N (Table 1 / Config default)
+PEER_UPDATES = 8  # MuJoCo Playground's Brax SAC: 8 updates per step (RR 32 at 128 envs, batch 512)
+SOLVE_TASK = "pointmass-4goal"
+SOLVE_THRESHOLD = 0.9
+TARGETS = {"ratio_rr1_arm": 0.5, "speedup": 50.0, "learner_updates": 5000.0, "learner_transitions": 30e6, "compile_s": 60.0}
+
+
+# =====================================================================================
+# Settings shared by orchestrator and workers
+# =====================================================================================
+def batch_for(rr: float, envs: int, updates: int, seq_len: int = SEQ_LEN) -> int:
+    """Batch (sequences) giving replay ratio `rr` at `envs` envs and `updates` per iteration."""
+    return max(1, round(rr * envs / (updates * seq_len)))
+
+
+def updates_for(rr: float) -> int:
+    return 1 if rr < PEER_UPDATES else PEER_UPDATES
+
+
+def replay_capacity(envs: int) -> int:
+    return max(100_000, envs * 64)
+
+
+def actual_rr(updates: int, batch: int, seq_len: int, envs: int) -> float:
+    return updates * batch * seq_len / envs
+
+
+# =====================================================================================
+# Worker side (imports jax)
+# =====================================================================================
+class Out:
+    """Appends one JSON record per measurement to the job's result file (survives a kill)."""
+
+    def __init__(self, path: str | None, job: dict):
+        self.path, self.job, self.records = path, job, []
+
+    def emit(self, rec: dict) -> None:
+        rec = {"job": self.job["id"], **rec}
+        self.records.append(rec)
+        if self.path:
+            with open(self.path, "a") as f:
+                f.write(json.dumps(rec, default=_json_default) + "\n")
+        print("RESULT " + json.dumps(rec, default=_json_default), flush=True)
+
+
+def _json_default(o):
+    try:
+        import numpy as np
+
+        if isinstance(o, np.generic):
+            return o.item()
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+    except ImportError:  # pragma: no cover
+        pass
+    return str(o)
+
+
+def _jax():
+    import jax
+
+    return jax
+
+
+def peak_bytes() -> int | None:
+    """The device allocator's peak (``peak_bytes_in_use``); None where not reported (CPU)."""
+    jax = _jax()
+    try:
+        stats = jax.devices()[0].memory_stats()
+    except Exception:
+        return None
+    if not stats or "peak_bytes_in_use" not in stats:
+        return None
+    return int(stats["peak_bytes_in_use"])
+
+
+def program_bytes(compiled) -> int | None:
+    """XLA's own footprint of one compiled program (arguments + outputs + temporaries - aliased)."""
+    try:
+        ma = compiled.memory_analysis()
+        if ma is None:
+            return None
+        return int(ma.argument_size_in_bytes + ma.output_size_in_bytes + ma.temp_size_in_bytes - ma.alias_size_in_bytes)
+    except Exception:
+        return None
+
+
+def timed_runs(run, block, measure_s: float, deadline: float, group_s: float = 0.5) -> tuple[int, float, list[float]]:
+    """Call `run()` (async dispatch) in groups ending in `block()`, until `measure_s` of
+    measured time or the deadline. Returns (calls, seconds, seconds per call of each group)."""
+    calls, total, per_call = 0, 0.0, []
+    group = 1
+    while True:
+        t = time.perf_counter()
+        for _ in range(group):
+            run()
+        block()
+        dt = time.perf_counter() - t
+        calls += group
+        total += dt
+        per_call.append(dt / group)
+        if total >= measure_s or time.perf_counter() + 2 * dt > deadline:
+            return calls, total, per_call
+        group = max(1, min(4 * group, int(group_s / max(dt / group, 1e-6))))
+
+
+def device_info() -> dict:
+    jax = _jax()
+    import importlib.metadata as md
+
+    def ver(name):
+        try:
+            return md.version(name)
+        except Exception:
+            return None
+
+    dev = jax.devices()[0]
+    try:
+        import brax  # noqa: F401
+
+        brax_ok = True
+        brax_err = None
+    except Exception as e:  # noqa: BLE001
+        brax_ok, brax_err = False, f"{type(e).__name__}: {e}"
+    from skill_mjx import envs
+
+    return {
+        "kind": "device",
+        "device_kind": dev.device_kind,
+        "platform": dev.platform,
+        "device_count": jax.device_count(),
+        "jax": jax.__version__,
+        "jaxlib": ver("jaxlib"),
+        "flax": ver("flax"),
+        "mujoco_mjx": ver("mujoco-mjx"),
+        "brax": ver("brax") if brax_ok else None,
+        "brax_error": brax_err,
+        "tasks": envs.names(),
+        "python": sys.version.split()[0],
+        "cpus": os.cpu_count(),
+    }
+
+
+# ------------------------------------------------------------------------------- raw
+def measure_raw(job: dict, out: Out, deadline: float) -> None:
+    """Random-action env steps/s: bare ``env.step`` (episode-long rollouts from a reset
+    state, whole final state returned so nothing is dead code) and the wrapped env."""
+    jax = _jax()
+    import jax.numpy as jnp
+
+    from skill_mjx import envs
+    from skill_mjx.envs import VmapEnv, wrap
+
+    task, E = job["task"], job["envs"]
+    env = envs.make(task)
+    L, A = env.episode_length, env.action_size
+    C = job["chunk_iters"]
+    rec = {"kind": "raw", "task": task, "envs": E, "episode_length": L, "chunk_iters": C,
+           "substeps": getattr(env, "substeps", getattr(getattr(env, "spec", None), "substeps", None))}
+    key = jax.random.PRNGKey(0)
+
+    # bare: L control steps of vmap(env.step) from the reset state (the key is threaded through)
+    def bare(s0, k):
+        k, k_run = jax.random.split(k)
+
+        def body(s, kk):
+            a = jax.random.uniform(kk, (E, A), minval=-1.0, maxval=1.0)
+            return jax.vmap(env.step)(s, a), None
+
+        s, _ = jax.lax.scan(body, s0, jax.random.split(k_run, L))
+        return s, k
+
+    s0 = jax.jit(lambda k: jax.vmap(env.reset)(jax.random.split(k, E)))(key)
+    t = time.perf_counter()
+    bare_c = jax.jit(bare).lower(s0, key).compile()
+    rec["bare_compile_s"] = time.perf_counter() - t
+    holder = {}
+    holder["s"], holder["k"] = bare_c(s0, key)  # warm-up
+    jax.block_until_ready(holder["s"].obs)
+
+    def run():
+        holder["s"], holder["k"] = bare_c(s0, holder["k"])
+
+    calls, secs, _ = timed_runs(run, lambda: jax.block_until_ready(holder["s"].obs), job["measure_s"] / 2, deadline)
+    rec["bare_env_steps_per_s"] = calls * L * E / secs
+    rec["bare_measured_s"] = secs
+    del holder["s"]
+
+    # wrapped: what the learner steps (episode limit, non-finite guard, auto-reset)
+    venv = VmapEnv(wrap(env, L), E)
+
+    def wrapped(s, k):
+        k, k_run = jax.random.split(k)
+
+        def body(s, kk):
+            a = jax.random.uniform(kk, (E, A), minval=-1.0, maxval=1.0)
+            return venv.step(s, a), None
+
+        s, _ = jax.lax.scan(body, s, jax.random.split(k_run, C))
+        return s, k
+
+    s = jax.jit(venv.reset)(key)
+    t = time.perf_counter()
+    wrapped_c = jax.jit(wrapped, donate_argnums=(0,)).lower(s, key).compile()
+    rec["wrapped_compile_s"] = time.perf_counter() - t
+    holder["s"], holder["k"] = wrapped_c(s, key)
+    jax.block_until_ready(holder["s"].obs)
+
+    def run_w():
+        holder["s"], holder["k"] = wrapped_c(holder["s"], holder["k"])
+
+    calls, secs, _ = timed_runs(run_w, lambda: jax.block_until_ready(holder["s"].obs), job["measure_s"] / 2, deadline)
+    rec["wrapped_env_steps_per_s"] = calls * C * E / secs
+    rec["wrapped_measured_s"] = secs
+    rec["peak_bytes"] = peak_bytes()
+    out.emit(rec)
+
+
+# ----------------------------------------------------------------------------- train
+def bench_config(task: str, E: int, B: int, U: int, C: int, **extra):
+    from skill_mjx.config import Config
+
+    return Config(task=task, num_envs=E, batch_size=B, seq_len=SEQ_LEN, updates_per_iter=U, chunk_iters=C,
+                  replay_capacity=replay_capacity(E), **extra)
+
+
+def run_learner(cfg, env, out: Out, rec: dict, measure_s: float, deadline: float) -> None:
+    """Build, AOT-compile and time `Learner.step` (one chunk) for `cfg` on `env`; fills `rec`."""
+    jax = _jax()
+    from skill_mjx.learner import hparams_from, make_train_step
+
+    t_build = time.perf_counter()
+    learner = make_train_step(cfg, env)
+    ts = learner.init(jax.random.PRNGKey(cfg.seed), hparams_from(cfg))
+    jax.block_until_ready(ts)
+    rec["init_s"] = time.perf_counter() - t_build
+    t = time.perf_counter()
+    lowered = learner.step.lower(ts)
+    rec["lower_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    step = lowered.compile()
+    rec["compile_only_s"] = time.perf_counter() - t
+    rec["compile_s"] = rec["lower_s"] + rec["compile_only_s"]  # trace + lower + XLA compile of the chunk
+    rec["program_bytes"] = program_bytes(step)
+
+    # warm-up: until every iteration of a chunk learns (replay holds >= one window / learning_starts)
+    t = time.perf_counter()
+    warm = 0
+    while True:
+        ts, m = step(ts)
+        warm += 1
+        ready = float(m["learner/ready_frac"])
+        if warm == 1:
+            rec["first_chunk_s"] = time.perf_counter() - t
+        if ready >= 1.0 or warm >= 50 or time.perf_counter() > deadline:
+            break
+    rec["warmup_chunks"] = warm
+    it0, up0 = int(ts.iteration), int(ts.updates)
+    holder = {"ts": ts}
+    del ts
+
+    def run():
+        holder["ts"], holder["m"] = step(holder["ts"])
+
+    calls, secs, per_call = timed_runs(run, lambda: jax.block_until_ready(holder["ts"].updates), measure_s, deadline)
+    ts, m = holder["ts"], holder["m"]
+    iters = int(ts.iteration) - it0
+    updates = int(ts.updates) - up0
+    rec.update(
+        chunks_measured=calls, measured_s=secs,
+        env_steps_per_s=iters * cfg.num_envs / secs,
+        updates_per_s=updates / secs,
+        sampled_transitions_per_s=updates * cfg.batch_size * cfg.seq_len / secs,
+        ready_frac_last=float(m["learner/ready_frac"]),
+        skipped_updates=int(calls * cfg.chunk_iters * cfg.updates_per_iter - updates),
+        chunk_s_median=statistics.median(per_call),
+        peak_bytes=peak_bytes(),
+    )
+    out.emit(rec)
+
+
+def measure_train(job: dict, out: Out, deadline: float) -> None:
+    from skill_mjx import envs
+
+    task, E = job["task"], job["envs"]
+    env = envs.make(task)
+    for rr in job["rrs"]:
+        U = updates_for(rr)
+        B = batch_for(rr, E, U)
+        rec = {"kind": "train", "task": task, "envs": E, "rr_target": rr, "batch": B, "seq_len": SEQ_LEN,
+               "updates_per_iter": U, "chunk_iters": job["chunk_iters"], "rr": actual_rr(U, B, SEQ_LEN, E)}
+        if time.perf_counter() > deadline - 5:
+            out.emit({**rec, "skipped": "job deadline"})
+            continue
+        try:
+            cfg = bench_config(task, E, B, U, job["chunk_iters"])
+            run_learner(cfg, env, out, rec, job["measure_s"], deadline)
+        except Exception as e:  # noqa: BLE001  (one RR failing, e.g. OOM, must not lose the others)
+            out.emit({**rec, "error": f"{type(e).__name__}: {str(e)[:400]}"})
+        import gc
+
+        gc.collect()
+
+
+def measure_ours(job: dict, out: Out, deadline: float) -> None:
+    """raw then train at each RR for one (task, envs), in one process."""
+    if "raw" in job["sections"]:
+        try:
+            measure_raw(job, out, deadline)
+        except Exception as e:  # noqa: BLE001
+            out.emit({"kind": "raw", "task": job["task"], "envs": job["envs"], "error": f"{type(e).__name__}: {str(e)[:400]}"})
+    if "train" in job["sections"]:
+        measure_train(job, out, deadline)
+
+
+# --------------------------------------------------------------------------- learner
+def null_env(obs_size: int = 34, action_size: int = 9, num_tasks: int = 2, episode_length: int = 200):
+    """An env whose step costs ~nothing (arm-sized spaces), so the learner chunk is all updates."""
+    jax = _jax()
+    import jax.numpy as jnp
+    from flax import struct
+
+    from skill_mjx.envs.base import State
+
+    @struct.dataclass
+    class NullData:
+        qpos: jax.Array
+        qvel: jax.Array
+
+    class NullEnv:
+        name = "null"
+        task_names = tuple(f"t{i}" for i in range(num_tasks))
+
+        def __init__(self):
+            self.obs_size, self.action_size, self.num_tasks, self.episode_length = obs_size, action_size, num_tasks, episode_length
+
+        def reset(self, key, task=None):
+            k1, k2 = jax.random.split(key)
+            task = jax.random.randint(k1, (), 0, num_tasks) if task is None else task
+            zero = jnp.zeros((), jnp.float32)
+            return State(NullData(jnp.zeros(2), jnp.zeros(2)), jax.random.normal(k2, (obs_size,)), zero, zero,
+                         {"success": zero}, {"task": jnp.asarray(task, jnp.int32)})
+
+        def step(self, state, action):
+            obs = 0.95 * state.obs + 0.05 * jnp.resize(action, (obs_size,))
+            r = (obs[0] > 0).astype(jnp.float32)
+            return state.replace(obs=obs, reward=r, metrics={"success": r})
+
+    return NullEnv()
+
+
+def measure_learner(job: dict, out: Out, deadline: float) -> None:
+    """Our update alone: a 16-env null env (free steps) and `updates_per_iter` updates per
+    iteration, replay pre-filled by warm-up chunks before timing."""
+    env = null_env()
+    for B in job["batches"]:
+        rec = {"kind": "learner", "batch": B, "seq_len": SEQ_LEN, "envs": 16, "updates_per_iter": job["updates_per_iter"],
+               "chunk_iters": job["chunk_iters"], "obs_size": env.obs_size, "action_size": env.action_size}
+        if time.perf_counter() > deadline - 5:
+            out.emit({**rec, "skipped": "job deadline"})
+            continue
+        try:
+            cfg = bench_config("null", 16, B, job["updates_per_iter"], job["chunk_iters"], learning_starts=0)
+            run_learner(cfg, env, out, rec, job["measure_s"], deadline)
+        except Exception as e:  # noqa: BLE001
+            out.emit({**rec, "error": f"{type(e).__name__}: {str(e)[:400]}"})
+
+
+# ------------------------------------------------------------------------------ brax
+def brax_train_kwargs(task_env, E: int, B: int, U: int, seed: int = 0, **over) -> dict:
+    import functools
+
+    import flax.linen as nn
+    from brax.training.agents.sac import networks as sac_networks
+
+    kw = dict(
+        num_envs=E,
+        batch_size=B * SEQ_LEN,  # transitions per update = ours (B sequences x N steps)
+        grad_updates_per_step=U,  # updates per env step of all envs = ours: same RR
+        episode_length=task_env.episode_length,
+        learning_rate=1e-4,
+        discounting=0.99,
+        tau=0.005,
+        normalize_observations=True,
+        reward_scaling=1.0,
+        max_replay_size=replay_capacity(E),
+        min_replay_size=E * (SEQ_LEN + 1 + 5),  # as ours: learning starts once a window per env is in
+        num_eval_envs=128,
+        deterministic_eval=True,
+        max_devices_per_host=1,
+        seed=seed,
+        network_factory=functools.partial(sac_networks.make_sac_networks, hidden_layer_sizes=(200, 200), activation=nn.elu),
+    )
+    kw.update(over)
+    return kw
+
+
+class _StopBrax(Exception):
+    pass
+
+
+def run_brax(task_env, kw: dict, steps_per_epoch: int, max_epochs: int, on_eval) -> dict:
+    """Run `sac.train` with epochs of `steps_per_epoch` training steps (an evaluation after each).
+    `on_eval(evals)` sees the evaluations so far (time since the call, env step, metrics) and
+    returns True to stop: raised through Brax as an exception from its progress callback."""
+    import brax_adapter
+    from brax.training.agents.sac import train as sac
+
+    env = brax_adapter.SkillTaskEnv(task_env)
+    E = kw["num_envs"]
+    prefill = -(-kw["min_replay_size"] // E) * E
+    num_evals = max_epochs + 1
+    num_timesteps = prefill + max_epochs * steps_per_epoch * E
+    log = {"evals": []}
+    t0 = time.perf_counter()
+
+    def progress(step, metrics):
+        t = time.perf_counter() - t0
+        rec = {"t": t, "step": int(step)}
+        for k in ("training/sps", "eval/episode_last_success", "eval/episode_reward", "eval/epoch_eval_time", "training/walltime"):
+            if k in metrics:
+                rec[k] = float(metrics[k])
+        log["evals"].append(rec)
+        if on_eval(log["evals"]):
+            raise _StopBrax
+
+    try:
+        sac.train(environment=env, num_timesteps=num_timesteps, num_evals=num_evals, progress_fn=progress, **kw)
+        log["finished"] = True
+    except _StopBrax:
+        log["finished"] = False
+    log["wall_s"] = time.perf_counter() - t0
+    log["steps_per_epoch"] = steps_per_epoch
+    log["prefill_env_steps"] = prefill
+    return log
+
+
+def measure_brax(job: dict, out: Out, deadline: float) -> None:
+    from skill_mjx import envs
+
+    task, E = job["task"], job["envs"]
+    task_env = envs.make(task)
+    for rr in job["rrs"]:
+        U = updates_for(rr)
+        B = batch_for(rr, E, U)
+        rec = {"kind": "brax", "task": task, "envs": E, "rr_target": rr, "batch_transitions": B * SEQ_LEN,
+               "grad_updates_per_step": U, "rr": actual_rr(U, B, SEQ_LEN, E)}
+        # Epoch length from a prior speed (ours / 10 if known): several epochs fit in measure_s.
+        prior = job.get("prior_sps", {}).get(str(rr)) or job["default_prior_sps"]
+        epoch_s = max(job["measure_s"] / 4, 0.25)
+        n = max(1, int(epoch_s * prior / E))
+        rec["steps_per_epoch"] = n
+        measure_s = job["measure_s"]
+
+        def on_eval(evals):
+            trained = [e for e in evals if e["step"] > 0]
+            steady = trained[1:]  # the first trained epoch includes the compile of Brax's training epoch
+            steady_s = sum(n * E / e["training/sps"] for e in steady if e.get("training/sps"))
+            # stop before the deadline: the next epoch + eval takes about as long as the last steady one
+            # (after the first trained epoch, which includes compiles: the prior speed + that eval's time)
+            if len(evals) >= 3 and steady:
+                nxt = evals[-1]["t"] - evals[-2]["t"]
+            else:
+                nxt = n * E / prior + evals[-1].get("eval/epoch_eval_time", 0.0)
+            return (len(steady) >= 2 and steady_s >= measure_s) or time.perf_counter() + 1.5 * nxt + 5 > deadline
+
+        try:
+            kw = brax_train_kwargs(task_env, E, B, U, num_eval_envs=16)  # evals only pace the epochs here: keep them cheap
+            log = run_brax(task_env, kw, n, max_epochs=1000, on_eval=on_eval)
+        except Exception as e:  # noqa: BLE001
+            out.emit({**rec, "error": f"{type(e).__name__}: {str(e)[:400]}", "peak_bytes": peak_bytes()})
+            continue
+        evals = log["evals"]
+        trained = [e for e in evals if e["step"] > 0]
+        steady = [e["training/sps"] for e in trained[1:] if e.get("training/sps")]
+        rec.update(
+            t_first_eval_s=evals[0]["t"] if evals else None,  # step-0 eval: env init + eval compile
+            t_first_trained_eval_s=trained[0]["t"] if trained else None,  # + prefill + training-epoch compile + one epoch
+            first_epoch_sps=trained[0].get("training/sps") if trained else None,
+            epochs_measured=len(steady),
+            epoch_sps=steady,
+            wall_s=log["wall_s"],
+            peak_bytes=peak_bytes(),
+            settings={k: (v if isinstance(v, (int, float, bool, str)) else str(v)) for k, v in kw.items() if k != "network_factory"},
+            networks="policy 200-200 + 2 x Q 200-200, ELU (make_sac_networks)",
+        )
+        if steady:
+            sps = statistics.median(steady)
+            rec["env_steps_per_s"] = sps
+            rec["updates_per_s"] = sps * U / E
+            rec["sampled_transitions_per_s"] = rec["updates_per_s"] * B * SEQ_LEN
+            if trained and trained[0].get("training/sps"):
+                # compile of the training epoch ≈ first epoch's time minus a steady epoch's time
+                rec["train_compile_est_s"] = n * E / trained[0]["training/sps"] - n * E / sps
+        else:
+            rec["error"] = "fewer than 2 trained epochs before the deadline"
+        out.emit(rec)
+
+
+# ----------------------------------------------------------------------------- solve
+def solve_settings(quick: bool) -> dict:
+    """Time-to-solve settings: experiments/pointmass-4goal.yaml scaled to GPU env counts,
+    keeping its replay ratio (RR 20) and eval protocol; the same for Brax where it applies."""
+    if quick:
+        return {"envs": 16, "batch": 32, "updates_per_iter": 1, "chunk_iters": 125, "time_cap_s": 240, "max_env_steps": 400_000}
+    return {"envs": 1024, "batch": 256, "updates_per_iter": 8, "chunk_iters": 25, "time_cap_s": 180, "max_env_steps": 50_000_000}
+
+
+def measure_solve_ours(job: dict, out: Out, deadline: float) -> None:
+    jax = _jax()
+    import numpy as np
+
+    from skill_mjx import config as config_mod
+    from skill_mjx import envs
+    from skill_mjx.evaluation import make_evaluator
+    from skill_mjx.learner import hparams_from, make_train_step
+
+    s = job["solve"]
+    cfg = config_mod.load(
+        ROOT / "experiments" / f"{SOLVE_TASK}.yaml",
+        [f"num_envs={s['envs']}", f"batch_size={s['batch']}", f"updates_per_iter={s['updates_per_iter']}",
+         f"chunk_iters={s['chunk_iters']}", f"replay_capacity={replay_capacity(s['envs'])}"],
+    )
+    rec = {"kind": "solve", "method": "ours", "task": SOLVE_TASK, "envs": cfg.num_envs, "batch": cfg.batch_size,
+           "seq_len": cfg.seq_len, "updates_per_iter": cfg.updates_per_iter, "chunk_iters": cfg.chunk_iters,
+           "rr": actual_rr(cfg.updates_per_iter, cfg.batch_size, cfg.seq_len, cfg.num_envs), "threshold": SOLVE_THRESHOLD,
+           "eval": f"{cfg.eval_samples} z samples x {cfg.eval_episodes} episodes, mean action, success at the last step",
+           "config": {k: v for k, v in cfg.to_dict().items() if k in ("lr_policy", "lr_q", "lr_inference", "tau", "alpha1", "alpha2", "alpha3", "embedding", "learning_starts", "replay_capacity")}}
+    cap = min(deadline - 5, time.perf_counter() + s["time_cap_s"])
+    t0 = time.perf_counter()
+    env = envs.make(SOLVE_TASK)
+    learner = make_train_step(cfg, env)
+    L = cfg.episode_length or env.episode_length
+    evaluate = jax.jit(make_evaluator(learner.nets, env, L, cfg.eval_episodes, cfg.eval_samples))
+    ts = learner.init(jax.random.PRNGKey(cfg.seed), hparams_from(cfg))
+    eval_key = jax.random.PRNGKey(10_000 + cfg.seed)
+    history, solved, steps = [], False, 0
+    while True:
+        ts, m = learner.step(ts)
+        steps += learner.env_steps_per_chunk
+        if not history:
+            jax.block_until_ready(ts.updates)
+            rec["first_chunk_s"] = time.perf_counter() - t0  # build + compile + first chunk
+        ev = jax.device_get(evaluate(ts.params, ts.norm, eval_key))
+        succ = float(np.mean(ev["success"]))
+        t = time.perf_counter() - t0
+        history.append([round(t, 3), steps, succ])
+        if succ >= SOLVE_THRESHOLD:
+            solved = True
+            break
+        if time.perf_counter() > cap or steps >= s["max_env_steps"]:
+            break
+    rec.update(solved=solved, wall_s=history[-1][0], env_steps=steps, updates=int(ts.updates), final_success=history[-1][2],
+               best_success=max(h[2] for h in history), history=history, peak_bytes=peak_bytes())
+    out.emit(rec)
+
+
+def measure_solve_brax(job: dict, out: Out, deadline: float) -> None:
+    from skill_mjx import config as config_mod
+    from skill_mjx import envs
+
+    s = job["solve"]
+    y = config_mod.load(ROOT / "experiments" / f"{SOLVE_TASK}.yaml")
+    task_env = envs.make(SOLVE_TASK)
+    E, B, U = s["envs"], s["batch"], s["updates_per_iter"]
+    kw = brax_train_kwargs(task_env, E, B, U, learning_rate=y.lr_policy, tau=y.tau,
+                           min_replay_size=max(y.learning_starts, E * (SEQ_LEN + 1 + 5)))
+    rec = {"kind": "solve", "method": "brax", "task": SOLVE_TASK, "envs": E, "batch_transitions": B * SEQ_LEN,
+           "grad_updates_per_step": U, "rr": actual_rr(U, B, SEQ_LEN, E), "threshold": SOLVE_THRESHOLD,
+           "eval": "128 envs, deterministic policy, eval/episode_last_success (our success: success at the last step)",
+           "settings": {k: (v if isinstance(v, (int, float, bool, str)) else str(v)) for k, v in kw.items() if k != "network_factory"}}
+    cap_t = min(deadline - 5, time.perf_counter() + s["time_cap_s"]) - time.perf_counter()
+    max_epochs = max(1, s["max_env_steps"] // (s["chunk_iters"] * E))
+    state = {"solved": False}
+
+    def on_eval(evals):
+        r = evals[-1]
+        if r["step"] > 0 and r.get("eval/episode_last_success", 0.0) >= SOLVE_THRESHOLD:
+            state["solved"] = True
+            return True
+        return r["t"] > cap_t
+
+    try:
+        log = run_brax(task_env, kw, s["chunk_iters"], max_epochs, on_eval)  # an eval every chunk_iters steps, as ours
+    except Exception as e:  # noqa: BLE001
+        out.emit({**rec, "error": f"{type(e).__name__}: {str(e)[:400]}"})
+        return
+    ev = log["evals"]
+    hist = [[round(e["t"], 3), e["step"], e.get("eval/episode_last_success")] for e in ev]
+    trained = [h for h in hist if h[1] > 0]
+    rec.update(solved=state["solved"], wall_s=hist[-1][0] if hist else log["wall_s"], env_steps=hist[-1][1] if hist else 0,
+               final_success=hist[-1][2] if hist else None,
+               best_success=max((h[2] or 0.0) for h in trained) if trained else None,
+               t_first_eval_s=hist[0][0] if hist else None, history=hist, peak_bytes=peak_bytes())
+    out.emit(rec)
+
+
+WORKERS = {
+    "device": lambda job, out, deadline: out.emit(device_info()),
+    "ours": measure_ours,
+    "brax": measure_brax,
+    "learner": measure_learner,
+    "solve-ours": measure_solve_ours,
+    "solve-brax": measure_solve_brax,
+}
+
+
+def worker_main(job: dict, result_file: str | None) -> int:
+    out = Out(result_file, job)
+    deadline = time.perf_counter() + job["timeout_s"] - 3
+    if job["type"] in ("brax", "solve-brax"):
+        import brax_adapter  # noqa: F401  (installs the device_put_replicated shim before Brax loads)
+    try:
+        WORKERS[job["type"]](job, out, deadline)
+    except Exception as e:  # noqa: BLE001
+        traceback.print_exc()
+        out.emit({"kind": "job-error", "error": f"{type(e).__name__}: {str(e)[:400]}"})
+        return 1
+    return 0
+
+
+# =====================================================================================
+# Orchestrator (never initialises a jax backend itself: the GPU belongs to one worker at a time)
+# =====================================================================================
+def parse_args(argv):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true", help="tiny sizes for a CPU smoke run")
+    p.add_argument("--sizes", help="env counts, e.g. 1024,4096,16384 (quick: 8,16)")
+    p.add_argument("--families", default="pointmass,railpush")
+    p.add_argument("--sections", default="train,raw,brax,learner,solve")
+    p.add_argument("--rr", default="1,32", help="replay ratios of our training runs")
+    p.add_argument("--brax-rr", default="32", help="replay ratios of the Brax runs (peer comparison: 32)")
+    p.add_argument("--no-brax", action="store_true")
+    p.add_argument("--out", help="output folder (default docs/; quick: /tmp/skill_mjx_bench_quick)")
+    p.add_argument("--budget-s", type=float, help="total wall-clock budget (default 480; quick 3600)")
+    p.add_argument("--measure-s", type=float, help="timed seconds per measurement after warm-up (default 5; quick 1.5)")
+    p.add_argument("--chunk-iters", type=int, help="iterations per compiled chunk (default 50; quick 20)")
+    p.add_argument("--fresh", action="store_true", help="ignore results already in <out>/benchmarks.json")
+    p.add_argument("--inline", action="store_true", help="run jobs in this process (debugging; no isolation)")
+    p.add_argument("--worker", help=argparse.SUPPRESS)
+    p.add_argument("--result-file", help=argparse.SUPPRESS)
+    return p.parse_args(argv)
+
+
+def plan(args, existing_done: set[str], tasks_known: list[str] | None) -> tuple[list[dict], list[dict]]:
+    """Jobs in priority order, and notes for what is skipped before running."""
+    quick = args.quick
+    sizes = [int(x) for x in (args.sizes or ("8,16" if quick else "1024,4096,16384")).split(",") if x]
+    families = [f.strip() for f in args.families.split(",") if f.strip()]
+    sections = {s.strip() for s in args.sections.split(",") if s.strip()}
+    rrs = [float(x) for x in args.rr.split(",") if x]
+    rrs = [int(r) if r == int(r) else r for r in rrs]
+    brax_rrs = [int(float(x)) if float(x) == int(float(x)) else float(x) for x in args.brax_rr.split(",") if x]
+    measure_s = args.measure_s or (1.5 if quick else 5.0)
+    C = args.chunk_iters or (20 if quick else 50)
+    use_brax = not args.no_brax
+    jobs, notes = [], []
+
+    def add(job):
+        if job["id"] in existing_done:
+            notes.append({"job": job["id"], "note": "already in benchmarks.json (use --fresh to rerun)"})
+        else:
+            jobs.append(job)
+
+    if "learner" in sections:
+        add({"id": "learner", "type": "learner", "batches": [16, 64] if quick else [256, 4096], "updates_per_iter": 5 if quick else 50,
+             "chunk_iters": 4 if quick else 10, "measure_s": measure_s, "est_s": 40 if quick else 60})
+
+    def family_jobs(fam):
+        task = FAMILY_TASK.get(fam, fam)
+        if tasks_known is not None and task not in tasks_known:
+            notes.append({"job": f"family {fam}", "note": f"task {task!r} is not registered: skipped"})
+            return
+        arm = fam in ARM_FAMILIES
+        for E in (sizes[:1] if quick and arm and not args.sizes else sizes):  # quick: MJX arm compiles take minutes on CPU
+            sec = sorted(sections & {"train", "raw"})
+            if sec:
+                add({"id": f"ours:{task}:{E}:{'+'.join(sec)}:rr={','.join(map(str, rrs))}", "type": "ours", "task": task, "envs": E,
+                     "sections": sec, "rrs": rrs if "train" in sec else [], "chunk_iters": C, "measure_s": measure_s,
+                     "est_s": (120 if arm else 40) * (1 + len(rrs)) if not quick else (150 if arm else 40)})
+            if "brax" in sections and use_brax:
+                add({"id": f"brax:{task}:{E}:rr={','.join(map(str, brax_rrs))}", "type": "brax", "task": task, "envs": E,
+                     "rrs": brax_rrs, "measure_s": measure_s, "default_prior_sps": (2_000 if arm else 20_000) if not quick else 500,
+                     "est_s": (180 if arm else 90) if not quick else 120})
+
+    for fam in families[:1]:
+        family_jobs(fam)
+    if "solve" in sections:
+        s = solve_settings(quick)
+        add({"id": "solve-ours", "type": "solve-ours", "solve": s, "est_s": s["time_cap_s"]})
+        if use_brax:
+            add({"id": "solve-brax", "type": "solve-brax", "solve": s, "est_s": s["time_cap_s"]})
+    for fam in families[1:]:
+        family_jobs(fam)
+    return jobs, notes
+
+
+def run_job(job: dict, timeout_s: float, log_path: Path, inline: bool) -> list[dict]:
+    job = dict(job, timeout_s=timeout_s)
+    fd, res_path = tempfile.mkstemp(prefix="bench-", suffix=".jsonl")
+    os.close(fd)
+    t0 = time.perf_counter()
+    status = "ok"
+    if inline:
+        rc = worker_main(job, res_path)
+        status = "ok" if rc == 0 else f"exit {rc}"
+    else:
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(job), "--result-file", res_path]
+        with open(log_path, "a") as log:
+            log.write(f"\n===== {job['id']} (timeout {timeout_s:.0f} s) =====\n")
+            log.flush()
+            env = dict(os.environ)
+            env.pop("JAX_COMPILATION_CACHE_DIR", None)  # compile times are measured: no persistent cache
+            proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=str(ROOT), env=env)
+            try:
+                rc = proc.wait(timeout=timeout_s)
+                status = "ok" if rc == 0 else f"exit {rc}"
+            except subprocess.TimeoutExpired:
+                proc.kill()  # our own child, by its handle
+                proc.wait()
+                status = f"timeout after {timeout_s:.0f} s"
+    records = [json.loads(line) for line in Path(res_path).read_text().splitlines() if line.strip()]
+    os.unlink(res_path)
+    elapsed = time.perf_counter() - t0
+    for r in records:
+        r.setdefault("job", job["id"])
+    if status != "ok":
+        tail = ""
+        if not inline and log_path.exists():
+            tail = " | ".join(log_path.read_text().splitlines()[-6:])[-600:]
+        records.append({"kind": "job-status", "job": job["id"], "error": status, "log_tail": tail})
+    for r in records:
+        r["job_wall_s"] = elapsed
+    return records
+
+
+def record_key(r: dict) -> str:
+    if r.get("kind") in ("job-status", "job-error", "device"):
+        return f"{r.get('kind')}|{r.get('job')}"
+    parts = [r.get("kind"), r.get("method"), r.get("task"), r.get("envs"), r.get("rr_target"), r.get("batch")]
+    return "|".join("" if p is None else str(p) for p in parts)
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    args = parse_args(argv)
+    if args.worker:
+        return worker_main(json.loads(args.worker), args.result_file)
+
+    t_start = time.perf_counter()
+    budget = args.budget_s or (3600.0 if args.quick else 480.0)
+    out_dir = Path(args.out or ("/tmp/skill_mjx_bench_quick" if args.quick else ROOT / "docs"))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    log_path = Path(tempfile.gettempdir()) / f"skill_mjx_bench_{os.getpid()}.log"
+    command = "python bench/bench.py" + ("" if not argv else " " + shlex.join(argv))
+    remaining = lambda: budget - (time.perf_counter() - t_start)  # noqa: E731
+
+    # 1. the device, versions and registered tasks (a short worker: this process keeps off the GPU)
+    dev_recs = run_job({"id": "device", "type": "device"}, min(120.0, budget), log_path, args.inline)
+    dev = next((r for r in dev_recs if r.get("kind") == "device"), None)
+    if dev is None:
+        print("could not start a worker:", dev_recs, file=sys.stderr)
+        if log_path.exists():
+            print(log_path.read_text()[-3000:], file=sys.stderr)
+        return 1
+    print(f"device: {dev['device_kind']} ({dev['platform']}), jax {dev['jax']}, brax {dev['brax'] or 'not installed'}", flush=True)
+
+    # 2. previous results of this card (merge), then the plan. Besides <out>, full runs mirror their
+    #    results to runs/bench/ (git-ignored, so it survives between calls on a warm device machine).
+    json_path = out_dir / "benchmarks.json"
+    mirror = None if args.quick else ROOT / "runs" / "bench" / "benchmarks.json"
+    prev = None
+    for cand in ([json_path] + ([mirror] if mirror else [])) if not args.fresh else []:
+        try:
+            data = json.loads(cand.read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        if data.get("device", {}).get("device_kind") != dev["device_kind"] or data.get("quick") != args.quick:
+            print(f"note: {cand} holds results of another card or mode: not merged", flush=True)
+            continue
+        if prev is None or data.get("updated", "") > prev.get("updated", ""):
+            prev = data
+    records = {record_key(r): r for r in (prev or {}).get("records", [])}
+    done_jobs = {r["job"] for r in records.values() if "job" in r} - {
+        r["job"] for r in records.values() if r.get("error") or r.get("skipped")}
+    use_brax = not args.no_brax
+    if use_brax and not dev["brax"]:
+        use_brax = False
+        brax_note = f"not installed ({dev['brax_error']})"
+    else:
+        brax_note = None if use_brax else "disabled (--no-brax)"
+    args.no_brax = not use_brax
+    jobs, notes = plan(args, done_jobs, dev["tasks"])
+    commands = list((prev or {}).get("commands", [])) + [command]
+    meta = {"device": dev, "quick": args.quick, "brax_note": brax_note, "commands": commands}
+
+    def save():
+        data = dict(meta, updated=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                    notes=notes, records=list(records.values()))
+        tmp = json_path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(data, indent=1, default=_json_default))
+        os.replace(tmp, json_path)
+        md = render_markdown(data)
+        tmp = (out_dir / "benchmarks.md.tmp")
+        tmp.write_text(md)
+        os.replace(tmp, out_dir / "benchmarks.md")
+        if mirror is not None:
+            try:
+                mirror.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy(json_path, mirror)
+            except OSError:
+                pass
+        env_out = os.environ.get("OUT")
+        if env_out and Path(env_out).resolve() != out_dir.resolve():
+            try:
+                Path(env_out).mkdir(parents=True, exist_ok=True)
+                shutil.copy(json_path, Path(env_out) / "benchmarks.json")
+                shutil.copy(out_dir / "benchmarks.md", Path(env_out) / "benchmarks.md")
+                if log_path.exists():
+                    shutil.copy(log_path, Path(env_out) / "bench.log")
+            except OSError:
+                pass
+        return data
+
+    # 3. run the jobs in priority order under the budget; results saved after each job
+    train_sps = {(r["task"], r["envs"], r["rr_target"]): r["env_steps_per_s"]
+                 for r in records.values() if r.get("kind") == "train" and r.get("env_steps_per_s")}
+    for job in jobs:
+        rem = remaining() - 5
+        if rem < min(job["est_s"], 30):
+            notes.append({"job": job["id"], "note": f"not run: {rem:.0f} s of budget left (estimate {job['est_s']} s)"})
+            print(f"skip  {job['id']}: budget", flush=True)
+            continue
+        if job["type"] == "brax":  # size Brax's epochs from our measured speed at the same settings
+            job["prior_sps"] = {str(rr): train_sps[(job["task"], job["envs"], rr)] / 10
+                                for rr in job["rrs"] if (job["task"], job["envs"], rr) in train_sps}
+        print(f"run   {job['id']} (≤ {rem:.0f} s)", flush=True)
+        t = time.perf_counter()
+        recs = run_job(job, rem, log_path, args.inline)
+        for r in recs:
+            if r.get("kind") == "train" and r.get("env_steps_per_s"):
+                train_sps[(r["task"], r["envs"], r["rr_target"])] = r["env_steps_per_s"]
+            records[record_key(r)] = r
+        # a job that now ran cleanly clears its old failure records
+        if not any(r.get("kind") in ("job-status", "job-error") for r in recs):
+            for k in (f"job-status|{job['id']}", f"job-error|{job['id']}"):
+                records.pop(k, None)
+        print(f"done  {job['id']} in {time.perf_counter() - t:.0f} s: " + "; ".join(_brief(r) for r in recs), flush=True)
+        save()
+    data = save()
+    print()
+    print(render_text(data))
+    print(f"\nwrote {out_dir / 'benchmarks.md'} and {json_path} (log {log_path})")
+    return 0
+
+
+# =====================================================================================
+# Reporting
+# =====================================================================================
+def _si(x, unit=""):
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "—"
+    for div, suf in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if abs(x) >= div:
+            return f"{x / div:.3g} {suf}{unit}".strip()
+    return f"{x:.3g}{(' ' + unit) if unit else ''}"
+
+
+def _mem(b):
+    if b is None:
+        return "n/a"
+    return f"{b / 2**30:.2f} GiB" if b >= 2**30 else f"{b / 2**20:.0f} MiB"
+
+
+def _s(x):
+    return "—" if x is None else f"{x:.1f}"
+
+
+def _mark(ok):
+    return "✓" if ok else "✗"
+
+
+def _rrs(x):
+    return "—" if x is None else (f"{x:.3g}")
+
+
+def _brief(r):
+    k = r.get("kind")
+    if r.get("error"):
+        return f"{k} ERROR {r['error'][:120]}"
+    if r.get("skipped"):
+        return f"{k} skipped ({r['skipped']})"
+    if k == "raw":
+        return f"raw {r['task']} {r['envs']}: bare {_si(r.get('bare_env_steps_per_s'))}/s, wrapped {_si(r.get('wrapped_env_steps_per_s'))}/s"
+    if k == "train":
+        return f"train {r['task']} {r['envs']} RR {r['rr']:.3g}: {_si(r.get('env_steps_per_s'))} env steps/s, {_si(r.get('updates_per_s'))} upd/s, compile {_s(r.get('compile_s'))} s"
+    if k == "brax":
+        return f"brax {r['task']} {r['envs']} RR {r['rr']:.3g}: {_si(r.get('env_steps_per_s'))} env steps/s"
+    if k == "learner":
+        return f"learner {r['batch']}x{r['seq_len']}: {_si(r.get('updates_per_s'))} upd/s"
+    if k == "solve":
+        return f"solve {r['method']}: solved={r.get('solved')} in {_s(r.get('wall_s'))} s"
+    if k == "device":
+        return f"{r['device_kind']}"
+    return str(k)
+
+
+def _rows(data):
+    recs = data["records"]
+    raw = {(r["task"], r["envs"]): r for r in recs if r.get("kind") == "raw" and not r.get("error")}
+    brax = {(r["task"], r["envs"], r.get("rr_target")): r for r in recs if r.get("kind") == "brax"}
+    train = sorted((r for r in recs if r.get("kind") == "train"), key=lambda r: (r["task"], r["envs"], r.get("rr_target") or 0))
+    rows = []
+    seen_raw = set()
+    for r in train:
+        key = (r["task"], r["envs"])
+        seen_raw.add(key)
+        rw = raw.get(key, {})
+        bx = brax.get((r["task"], r["envs"], r.get("rr_target")), {})
+        rows.append((r, rw, bx))
+    for key, rw in raw.items():  # raw measured without a training run
+        if key not in seen_raw:
+            rows.append(({"task": key[0], "envs": key[1]}, rw, {}))
+    return rows
+
+
+def _targets(r, rw, bx, ratio, speedup):
+    out = []
+    fam = r["task"].split("-")[0]
+    if ratio is not None and fam in ARM_FAMILIES and abs((r.get("rr") or 0) - 1) < 0.1:
+        out.append(f"ratio ≥ {TARGETS['ratio_rr1_arm']:.0%} {_mark(ratio >= TARGETS['ratio_rr1_arm'])}")
+    if speedup is not None:
+        out.append(f"≥ {TARGETS['speedup']:.0f}× Brax {_mark(speedup >= TARGETS['speedup'])}")
+    if r.get("compile_s") is not None:
+        out.append(f"compile ≤ {TARGETS['compile_s']:.0f} s {_mark(r['compile_s'] <= TARGETS['compile_s'])}")
+    return ", ".join(out) or "—"
+
+
+def render_markdown(data: dict) -> str:
+    dev = data["device"]
+    L = []
+    L.append("# Benchmarks")
+    L.append("")
+    L.append("Generated by `bench/bench.py` (`make bench`); every raw number is in `benchmarks.json` next to this file.")
+    L.append("")
+    L.append(f"- card: **{dev['device_kind']}** ({dev['platform']}, {dev['device_count']} device(s) visible; one used), {dev['cpus']} CPU cores")
+    L.append(f"- jax {dev['jax']} (jaxlib {dev['jaxlib']}), flax {dev['flax']}, mujoco-mjx {dev['mujoco_mjx']}, "
+             f"brax {dev['brax'] or data.get('brax_note') or 'not installed'}, Python {dev['python']}")
+    L.append(f"- updated {data['updated']}" + (" — **quick smoke run (tiny sizes): numbers are not benchmarks**" if data.get("quick") else ""))
+    L.append("- command(s), run in the repo root:")
+    for c in data.get("commands", []):
+        L.append(f"  - `{c}`")
+    L.append("")
+    L.append("Env steps are control steps of one env (physics substeps per control step: point mass 5, arm 4). "
+             "RR = sampled transitions per inserted transition = updates_per_iter · batch · N / envs. "
+             "Targets are for an H100.")
+    L.append("")
+
+    # main table
+    rows = _rows(data)
+    if rows:
+        _main_table(L, data, rows)
+
+    # Brax details
+    bx_recs = [r for r in data["records"] if r.get("kind") == "brax"]
+    if bx_recs:
+        L.append("## Brax SAC details")
+        L.append("")
+        L.append("| task | envs | batch (transitions) | updates/step | RR | env steps/s | updates/s | sampled transitions/s | "
+                 "t to eval 0 s | t to 1st trained eval s | training compile ≈ s | epochs measured |")
+        L.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        for r in sorted(bx_recs, key=lambda r: (r["task"], r["envs"])):
+            if r.get("error") and not r.get("env_steps_per_s"):
+                L.append(f"| {r['task']} | {r['envs']} | {r.get('batch_transitions')} | {r.get('grad_updates_per_step')} | {_rrs(r.get('rr'))} | "
+                         f"error: {r['error'][:150]} | | | | | | |")
+                continue
+            L.append(f"| {r['task']} | {r['envs']} | {r['batch_transitions']} | {r['grad_updates_per_step']} | {_rrs(r['rr'])} | "
+                     f"{_si(r.get('env_steps_per_s'))} | {_si(r.get('updates_per_s'))} | {_si(r.get('sampled_transitions_per_s'))} | "
+                     f"{_s(r.get('t_first_eval_s'))} | {_s(r.get('t_first_trained_eval_s'))} | {_s(r.get('train_compile_est_s'))} | "
+                     f"{r.get('epochs_measured')} |")
+        L.append("")
+        L.append("Brax settings: policy 200-200 and two Q 200-200 (ELU; ours: policy 100-100, one Q 200-200, inference 100-100, "
+                 "embedding), observation normalisation on, discount 0.99, learning rate 1e-4 (Table 1), τ 0.005, replay "
+                 "capacity as ours, min replay = one window (N+1+H rows) per env as ours, one device; in these speed runs "
+                 "16 eval envs (evaluations only pace its epochs and are not timed). Its observation is ours plus the one-hot task id (Brax SAC has no task input). Its "
+                 "update samples single transitions (1-step TD) where ours samples B windows of N+1+H rows (Retrace over N).")
+        L.append("")
+
+    # learner microbenchmark
+    lr = [r for r in data["records"] if r.get("kind") == "learner"]
+    if lr:
+        L.append("## Learner alone (replay pre-filled)")
+        L.append("")
+        L.append("| batch × N | updates/s | sampled transitions/s | compile s | peak memory | target |")
+        L.append("|---|---|---|---|---|---|")
+        for r in sorted(lr, key=lambda r: r["batch"]):
+            if r.get("error") or r.get("skipped"):
+                L.append(f"| {r['batch']}×{r['seq_len']} | {r.get('error') or r.get('skipped')} | | | | |")
+                continue
+            tgt = []
+            if r["batch"] == 256:
+                tgt.append(f"≥ 5,000 updates/s {_mark(r['updates_per_s'] >= TARGETS['learner_updates'])}")
+            if r["batch"] >= 4096:
+                tgt.append(f"≥ 30 M transitions/s {_mark(r['sampled_transitions_per_s'] >= TARGETS['learner_transitions'])}")
+            L.append(f"| {r['batch']}×{r['seq_len']} | {_si(r.get('updates_per_s'))} | {_si(r.get('sampled_transitions_per_s'))} | "
+                     f"{_s(r.get('compile_s'))} | {_mem(r.get('peak_bytes'))} | {', '.join(tgt) or '—'} |")
+        L.append("")
+        r0 = lr[0]
+        L.append(f"Our `Learner.step` on a null env (free steps; {r0['envs']} envs, arm-sized spaces obs {r0['obs_size']}, "
+                 f"action {r0['action_size']}, 2 tasks) with {r0['updates_per_iter']} updates per iteration, so acting is "
+                 "a negligible share; Table 1 networks (policy 100-100, Q 200-200, inference 100-100 over H+1 = 6 states), "
+                 "Retrace over N = 10, Adam, Polyak target.")
+        L.append("")
+
+    # time to solve
+    sv = [r for r in data["records"] if r.get("kind") == "solve"]
+    if sv:
+        L.append(f"## Time to solve {SOLVE_TASK} (eval success ≥ {SOLVE_THRESHOLD})")
+        L.append("")
+        L.append("| method | envs | batch | updates/iter | RR | solved | wall s (compile incl.) | env steps | first eval s | best success |")
+        L.append("|---|---|---|---|---|---|---|---|---|---|")
+        for r in sorted(sv, key=lambda r: r["method"]):
+            if r.get("error"):
+                L.append(f"| {r['method']} | {r.get('envs')} | | | | error: {r['error'][:150]} | | | | |")
+                continue
+            batch = f"{r['batch']}×{r['seq_len']}" if r.get("batch") else f"{r.get('batch_transitions')} transitions"
+            first = r.get("first_chunk_s") if r["method"] == "ours" else r.get("t_first_eval_s")
+            best = r.get("best_success")
+            L.append(f"| {r['method']} | {r['envs']} | {batch} | {r.get('updates_per_iter') or r.get('grad_updates_per_step')} | "
+                     f"{_rrs(r.get('rr'))} | {'yes' if r.get('solved') else 'no'} | {_s(r.get('wall_s'))} | {_si(r.get('env_steps'))} | "
+                     f"{_s(first)} | {'—' if best is None else f'{best:.2f}'} |")
+        L.append("")
+        L.append(f"Ours: `experiments/{SOLVE_TASK}.yaml` (its learning rates, α, τ) with the envs, batch and updates per "
+                 "iteration above (its replay ratio, 20, kept at GPU env counts), evaluated after every chunk with the fixed "
+                 "protocol (`skill_mjx.evaluation`: 8 embedding samples × 4 episodes, mean action, success = in a goal at "
+                 "the episode's last step); wall time from building the learner (compile included, evaluations included). "
+                 "Brax: the same envs, batch (B·N transitions), updates per step, learning rate (the policy's), τ and "
+                 "discount, an evaluation every as many env steps as ours, and the same success definition measured by "
+                 "Brax's own evaluator through the adapter's `last_success` metric (128 eval envs, deterministic policy); "
+                 "wall time from the `train()` call. First eval s: ours = build + compile + first chunk; Brax = its step-0 "
+                 "evaluation.")
+        L.append("")
+
+    # notes
+    problems = [r for r in data["records"] if r.get("error") or r.get("skipped")]
+    if problems or data.get("notes"):
+        L.append("## Notes")
+        L.append("")
+        for r in problems:
+            what = r.get("job", r.get("kind"))
+            msg = r.get("error") or r.get("skipped")
+            tail = f" (log: {r['log_tail'][-300:]})" if r.get("log_tail") else ""
+            L.append(f"- `{what}` ({r.get('kind')}): {msg}{tail}")
+        for n in data.get("notes", []):
+            L.append(f"- `{n['job']}`: {n['note']}")
+        L.append("")
+    return "\n".join(L)
+
+
+def _main_table(L, data, rows):
+    L.append("## Training speed vs the raw simulator and Brax SAC")
+    L.append("")
+    L.append("| section | task | envs | RR (B×N, U) | ours env steps/s | raw env steps/s (bare / wrapped) | ratio | "
+             "Brax env steps/s | speed-up | updates/s (ours / Brax) | compile s (ours / Brax 1st eval) | peak memory (ours / Brax) | targets |")
+    L.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r, rw, bx in rows:
+        ours = r.get("env_steps_per_s")
+        bare = rw.get("bare_env_steps_per_s")
+        ratio = ours / bare if ours and bare else None
+        bsps = bx.get("env_steps_per_s")
+        speedup = ours / bsps if ours and bsps else None
+        if r.get("error") or r.get("skipped"):
+            ours_s = "error" if r.get("error") else "skipped"
+        else:
+            ours_s = _si(ours)
+        rr = f"{_rrs(r.get('rr'))} ({r['batch']}×{r['seq_len']}, {r['updates_per_iter']})" if r.get("batch") else "—"
+        brax_s = "error" if bx.get("error") and not bsps else (_si(bsps) if bx else (data.get("brax_note") or "not run") if r.get("rr_target") in (32, 32.0) else "—")
+        L.append(
+            f"| {'train' if r.get('batch') else 'raw'} | {r['task']} | {r['envs']} | {rr} | {ours_s} | "
+            f"{_si(bare)} / {_si(rw.get('wrapped_env_steps_per_s'))} | {'—' if ratio is None else f'{ratio:.2f}'} | {brax_s} | "
+            f"{'—' if speedup is None else f'{speedup:.1f}×'} | {_si(r.get('updates_per_s'))} / {_si(bx.get('updates_per_s'))} | "
+            f"{_s(r.get('compile_s'))} / {_s(bx.get('t_first_trained_eval_s'))} | {_mem(r.get('peak_bytes'))} / {_mem(bx.get('peak_bytes')) if bx else '—'} | "
+            f"{_targets(r, rw, bx, ratio, speedup)} |"
+        )
+    L.append("")
+    L.append("- **ours**: `Learner.step` (one compiled chunk of `chunk_iters` iterations of: act in all envs, insert, "
+             "`updates_per_iter` updates of all four networks, target update), AOT-compiled first (compile = trace + lower + "
+             "XLA compile of the chunk), then warm-up chunks until every iteration learns, then chunks timed for the measure "
+             "window (grouped dispatch, blocked on the result). Table 1 networks and defaults; N = 10.")
+    L.append("- **raw bare**: `vmap(env.step)` with uniform random actions, one episode-length scan per call from a reset "
+             "state (reset not timed); **wrapped**: the learner's env (`wrap`: episode limit, non-finite guard, auto-reset) "
+             "in a donated scan of `chunk_iters` steps. Ratio = ours / bare.")
+    L.append("- **Brax**: `brax.training.agents.sac.train` through `bench/brax_adapter.py`, same env count, batch = B·N "
+             "transitions, `grad_updates_per_step` = our U (same RR); env steps/s = median of its own `training/sps` over "
+             "the epochs after the first (the first includes its compile); updates/s = that × U / envs. "
+             "'Brax 1st eval' = seconds from the `train()` call to its first evaluation after training "
+             "(env init, eval compile, prefill, training-epoch compile, one epoch).")
+    L.append("- peak memory: the device allocator's `peak_bytes_in_use` of the job's process (each job runs in its own "
+             "process; the train rows of one size share one process, so the later row's peak includes the earlier's); "
+             "XLA's footprint of each compiled chunk alone is `program_bytes` in the JSON. n/a on CPU.")
+    L.append("")
+
+
+def render_text(data: dict) -> str:
+    """The short table printed last."""
+    dev = data["device"]
+    lines = [f"{dev['device_kind']} | jax {dev['jax']} | brax {dev['brax'] or data.get('brax_note') or 'not installed'}"
+             + (" | QUICK (tiny sizes)" if data.get("quick") else "")]
+    hdr = f"{'task':<20} {'envs':>6} {'RR':>5} {'ours/s':>9} {'raw/s':>9} {'ratio':>6} {'brax/s':>9} {'x brax':>7} {'upd/s':>8} {'comp s':>7} {'peak':>9}"
+    lines += [hdr, "-" * len(hdr)]
+    for r, rw, bx in _rows(data):
+        ours, bare, bsps = r.get("env_steps_per_s"), rw.get("bare_env_steps_per_s"), bx.get("env_steps_per_s")
+        ratio = f"{ours / bare:.2f}" if ours and bare else "—"
+        sp = f"{ours / bsps:.1f}" if ours and bsps else "—"
+        o = "ERR" if r.get("error") else _si(ours)
+        b = "ERR" if (bx.get("error") and not bsps) else _si(bsps)
+        lines.append(f"{r['task']:<20} {r['envs']:>6} {_rrs(r.get('rr')):>5} {o:>9} {_si(bare):>9} {ratio:>6} {b:>9} {sp:>7} "
+                     f"{_si(r.get('updates_per_s')):>8} {_s(r.get('compile_s')):>7} {_mem(r.get('peak_bytes')):>9}")
+    for r in sorted((r for r in data["records"] if r.get("kind") == "learner"), key=lambda r: r["batch"]):
+        if r.get("updates_per_s"):
+            lines.append(f"learner {r['batch']}x{r['seq_len']}: {_si(r['updates_per_s'])} updates/s, "
+                         f"{_si(r['sampled_transitions_per_s'])} transitions/s, compile {_s(r.get('compile_s'))} s")
+        else:
+            lines.append(f"learner {r['batch']}x{r['seq_len']}: {r.get('error') or r.get('skipped')}")
+    for r in sorted((r for r in data["records"] if r.get("kind") == "solve"), key=lambda r: r["method"]):
+        if r.get("error"):
+            lines.append(f"solve {r['method']}: ERROR {r['error'][:100]}")
+        else:
+            best = r.get("best_success")
+            lines.append(f"solve {SOLVE_TASK} {r['method']}: {'solved' if r.get('solved') else 'NOT solved'} in {_s(r.get('wall_s'))} s "
+                         f"({_si(r.get('env_steps'))} env steps, best success {'—' if best is None else f'{best:.2f}'})")
+    errs = [r for r in data["records"] if r.get("error")]
+    skipped = [n for n in data.get("notes", []) if n["note"].startswith("not run")]
+    if errs or skipped:
+        lines.append(f"{len(errs)} error(s), {len(skipped)} job(s) not run for budget: see Notes in benchmarks.md")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

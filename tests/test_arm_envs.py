@@ -1,0 +1,210 @@
+"""Arm manipulation envs: props behave, observations are what they claim, every
+registered arm task runs finite through the learner-facing wrappers.
+
+CPU compiles of the arm are slow (~30-50 s per program on 2 cores), so each
+task's wrapped, vmapped reset/step is compiled once (module-scoped cache) and
+shared: the physics tests re-lay a pretraining batch's scene and step it with
+that same compiled step.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from skill_mjx import envs
+from skill_mjx.envs import arm, arm_tasks
+
+N_ENVS = 2
+ARM_TASKS = sorted(arm.TASKS)
+
+
+class Compiled:
+    """A task's wrapped, vmapped env with reset and step compiled ahead of time.
+
+    Compiles run in a thread pool as soon as the module's fixture is set up
+    (XLA releases the GIL), so on a machine with free cores the six arm
+    programs compile side by side while the first tests already run.
+    """
+
+    def __init__(self, name: str, pool: ThreadPoolExecutor):
+        self.env = envs.make(name)
+        self.venv = envs.VmapEnv(envs.wrap(self.env), N_ENVS)
+        key = jax.random.PRNGKey(0)
+        state_shape = jax.eval_shape(self.venv.reset, key)
+        action = jax.ShapeDtypeStruct((N_ENVS, self.env.action_size), jnp.float32)
+        self._reset = pool.submit(lambda: jax.jit(self.venv.reset).lower(key).compile())
+        self._step = pool.submit(lambda: jax.jit(self.venv.step).lower(state_shape, action).compile())
+        place = jax.vmap(self.env.family.place, in_axes=(None, 0, 0))
+        modes = jax.ShapeDtypeStruct((N_ENVS,), jnp.int32)
+        keys = jax.random.split(key, N_ENVS)
+        self._place = pool.submit(lambda: jax.jit(place).lower(self.env.data0, keys, modes).compile())
+
+    def reset(self, key):
+        return self._reset.result()(key)
+
+    def step(self, state, action):
+        return self._step.result()(state, action)
+
+    def laid_out(self, seed: int, tasks: list[int]):
+        """A reset batch whose envs run the given task ids (scene re-laid accordingly)."""
+        state = self.reset(jax.random.PRNGKey(seed))
+        task = jnp.asarray(tasks, jnp.int32)
+        modes = self.env.task_mode[task]
+        keys = jax.random.split(jax.random.PRNGKey(seed + 1), N_ENVS)
+        data = self._place.result()(self.env.data0, keys, modes)
+        return state.replace(pipeline_state=data, info={**state.info, "task": task})
+
+    def run(self, state, steps: int, action=None):
+        action = jnp.zeros((N_ENVS, 9)) if action is None else action
+        for _ in range(steps):
+            state = self.step(state, action)
+        return state
+
+
+@pytest.fixture(scope="module")
+def compiled():
+    """task name -> Compiled, for every arm task (pretraining programs queued first)."""
+    pool = ThreadPoolExecutor(max_workers=max(2, min(4, os.cpu_count() or 2)))
+    order = sorted(ARM_TASKS, key=lambda n: (not n.endswith("-pretrain"), n))
+    cache = {name: Compiled(name, pool) for name in order}
+    yield cache.__getitem__
+    pool.shutdown(wait=True)
+
+
+def _edit(state, **fields):
+    """Replace Data fields of a batched state (numpy arrays, [N, ...])."""
+    return state.replace(pipeline_state=state.pipeline_state.replace(**{k: jnp.asarray(v) for k, v in fields.items()}))
+
+
+def _np(x):
+    return np.asarray(x, np.float64)
+
+
+def test_spring_pulls_block_back_to_anchor(compiled):
+    c = compiled("springwall-pretrain")
+    state = c.laid_out(0, [0, 1])  # env 0: spring; env 1: wall (no spring), its wall parked
+    d = state.pipeline_state
+    qpos, mocap = _np(d.qpos).copy(), _np(d.mocap_pos).copy()
+    mocap[1, c.env.family.mocap["wall"]] = arm_tasks.PARK
+    start = qpos[:, 9:12].copy()
+    qpos[:, 9] += 0.12  # pull both blocks 12 cm away from where they started
+    state = _edit(state, qpos=qpos, mocap_pos=mocap)
+    state = c.run(state, 50)  # 1 s, arm idle
+    end = _np(state.pipeline_state.qpos)[:, 9:12]
+    dist = np.linalg.norm(end - start, axis=-1)
+    assert dist[0] < 0.05, f"spring did not pull the block back: {dist[0]:.3f} m from its anchor"
+    assert abs(dist[1] - 0.12) < 0.01, f"without the spring the block moved: {dist[1]:.3f} m"
+
+
+def test_wall_stops_pushed_block(compiled):
+    c = compiled("springwall-pretrain")
+    state = c.laid_out(2, [1, 1])  # both: wall task; env 1's wall parked
+    d = state.pipeline_state
+    mocap = _np(d.mocap_pos).copy()
+    mocap[1, c.env.family.mocap["wall"]] = arm_tasks.PARK
+    start = _np(d.qpos)[:, 9:12]
+    goal = mocap[:, c.env.family.mocap["goal"]]
+    u = (goal - start) / np.linalg.norm(goal - start, axis=-1, keepdims=True)
+    qfrc = np.zeros((N_ENVS, c.env.model.nv))
+    qfrc[:, 9:12] = 1.2 * u  # push each block towards its goal, through the wall's place
+    state = c.run(_edit(state, mocap_pos=mocap, qfrc_applied=qfrc), 25)
+    travel = np.sum((_np(state.pipeline_state.qpos)[:, 9:12] - start) * u, axis=-1)
+    face = c.env.family.half_span - 0.01 - arm_tasks.BLOCK_HALF  # wall face minus the block's half width
+    assert travel[0] < face + 0.01, f"block went through the wall: {travel[0]:.3f} m (wall face at {face:.3f})"
+    assert travel[0] > face - 0.03, f"block did not reach the wall: {travel[0]:.3f} m"
+    assert travel[1] > 2 * c.env.family.half_span, f"without the wall the block stopped at {travel[1]:.3f} m"
+
+
+def test_rail_holds_block_vertical_then_releases(compiled):
+    c = compiled("railpush-pretrain")
+    fam = c.env.family
+    state = c.laid_out(3, [0, 1])  # env 0: raillift (on the rail); env 1: tablepush (no rail)
+    d = state.pipeline_state
+    qpos, mocap = _np(d.qpos).copy(), _np(d.mocap_pos).copy()
+    qpos[:, 0] += 1.5  # swing the idle arm away from the rail (about the base)
+    qfrc = np.zeros((N_ENVS, c.env.model.nv))
+    qfrc[:, 9:12] = (0.5, 0.3, 2.0)  # sideways and up (weight ~1 N)
+    state = _edit(state, qpos=qpos, mocap_pos=mocap, qfrc_applied=qfrc)
+    xy0, quat0 = qpos[:, 9:11].copy(), qpos[0, 12:16].copy()
+    release = fam.thresholds["release_height"]
+    held = []
+    for _ in range(30):
+        state = c.step(state, jnp.zeros((N_ENVS, 9)))
+        q = _np(state.pipeline_state.qpos)
+        on = bool(state.pipeline_state.eq_active[0, 0])
+        if on:
+            held.append((q[0, 11], np.abs(q[0, 9:11] - xy0[0]).max(), np.abs(q[0, 12:16] - quat0).max()))
+    assert held and max(h[0] for h in held) > 0.08, "the block did not rise on the rail"
+    assert max(h[1] for h in held) < 3e-3, f"block moved sideways on the rail: {max(h[1] for h in held):.4f} m"
+    assert max(h[2] for h in held) < 1e-2, "block turned on the rail"
+    assert max(h[0] for h in held) < release + 0.02, "rail held the block above table height"
+    assert not bool(state.pipeline_state.eq_active[0, 0]), "rail never released the block"
+    assert q[0, 11] > release
+    assert np.abs(q[0, 9:11] - xy0[0]).max() > 0.01, "released block did not move sideways"
+    assert float(state.info["extras"][0].sum()) == 0.0  # pretraining tasks have no extras
+    assert np.abs(q[1, 9:11] - xy0[1]).max() > 0.01, "without the rail the block should slide"
+
+
+def test_observation_matches_data(compiled):
+    c = compiled("lwall-pretrain")
+    state = c.reset(jax.random.PRNGKey(4))
+    key = jax.random.PRNGKey(5)
+    for states_checked in range(2):
+        d = state.pipeline_state
+        obs = _np(state.obs)
+        env = c.env
+        np.testing.assert_allclose(obs[:, 18:21], _np(d.site_xpos[:, env.grip_site]), atol=1e-6)
+        np.testing.assert_allclose(obs[:, 21:24], _np(d.qpos[:, 9:12]), atol=1e-6)
+        np.testing.assert_allclose(obs[:, 24:28], _np(d.qpos[:, 12:16]), atol=1e-6)
+        np.testing.assert_allclose(obs[:, 28:31], _np(d.qvel[:, 9:12]), atol=1e-6)
+        np.testing.assert_allclose(obs[:, 31:34], _np(d.mocap_pos[:, env.goal_mocap]), atol=1e-6)
+        np.testing.assert_allclose(obs[:, :6], _np(d.qpos[:, :6]), atol=1e-6)
+        np.testing.assert_allclose(obs[:, 12:15], _np(d.qpos[:, 6:9]), atol=1e-6)
+        # the end effector and the block quaternion against MuJoCo's own kinematics of the same qpos
+        for i in range(N_ENVS):
+            mj = mjx.get_data(env.mj_model, jax.tree.map(lambda x, i=i: x[i], d))
+            mujoco.mj_kinematics(env.mj_model, mj)
+            np.testing.assert_allclose(obs[i, 18:21], mj.site_xpos[env.grip_site], atol=0.02)
+            np.testing.assert_allclose(obs[i, 24:28], mj.xquat[env.family.block_body], atol=1e-5)
+        for _ in range(5):
+            key, k = jax.random.split(key)
+            state = c.step(state, jax.random.uniform(k, (N_ENVS, 9), minval=-1, maxval=1))
+
+
+@pytest.mark.parametrize("name", ARM_TASKS)
+def test_registered_arm_task_runs_finite(compiled, name):
+    c = compiled(name)
+    env = c.env
+    assert env.name == name and env.family_name in name and name not in envs.FAMILIES
+    assert (env.obs_size, env.action_size, env.num_tasks) == (34, 9, len(env.task_names))
+    assert env.num_tasks == (2 if name.endswith("-pretrain") else 1)
+    assert not set(env.task_names) & set(envs.FAMILIES)
+    state = c.reset(jax.random.PRNGKey(6))
+    assert state.obs.shape == (N_ENVS, 34)
+    assert state.info["task"].dtype == jnp.int32
+    assert state.info["extras"].shape == (N_ENVS, env.extras_size)
+    # success is false at reset: evaluated on the reset scene, and reported as such
+    modes = env.task_mode[state.info["task"]]
+    zero = jnp.zeros(N_ENVS)
+    _, m0 = jax.vmap(env.family.evaluate)(state.pipeline_state, state.obs, modes, zero)
+    assert not np.any(_np(m0["success"])) and not np.any(_np(state.metrics["success"]))
+    key = jax.random.PRNGKey(7)
+    bad = 0.0
+    for _ in range(200):
+        key, k = jax.random.split(key)
+        state = c.step(state, jax.random.uniform(k, (N_ENVS, env.action_size), minval=-1, maxval=1))
+        bad += float(state.metrics["nonfinite"].sum())
+    assert bad == 0.0
+    assert state.obs.shape == (N_ENVS, 34) and np.all(np.isfinite(_np(state.obs)))
+    assert np.all(np.isfinite(_np(state.reward)))
+    assert set(state.metrics) >= {"success", "goal_distance"}
+    if env.family_name == "railpush":
+        assert "table_contact" in state.metrics
