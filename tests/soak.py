@@ -274,8 +274,6 @@ def campaign(root: Path, kills: int, graceful: int = 0, chunks: int | None = Non
     Raises AssertionError on the first broken guarantee; returns the figures. The finished run is
     ``root/interrupted``; compare it with an uninterrupted one with `assert_same_run`.
     """
-    from skill_mjx import checkpoint
-
     rng = random.Random(seed)
     if modes is None:
         modes = [MODES[i % len(MODES)] for i in range(kills)]
@@ -290,7 +288,22 @@ def campaign(root: Path, kills: int, graceful: int = 0, chunks: int | None = Non
              "checkpoints_checked": 0, "events": []}
     startup_s = 20.0
     t0 = time.monotonic()
-    proc, launch = Proc(pretrain_args(run_dir, chunks)), None
+    procs = [Proc(pretrain_args(run_dir, chunks))]
+    try:
+        _run_events(procs, events, run_dir, chunks, cfg, tgt, rng, stats, startup_s, t0, log)
+    finally:
+        if procs[-1].alive():  # a broken guarantee: leave no process behind
+            procs[-1].popen.kill()
+            procs[-1].finish()
+    stats["chunks"] = chunks
+    stats["seconds"] = round(time.monotonic() - t0, 1)
+    return stats
+
+
+def _run_events(procs, events, run_dir, chunks, cfg, tgt, rng, stats, startup_s, t0, log):
+    from skill_mjx import checkpoint
+
+    proc, launch = procs[-1], None
     for n, (kind, mode) in enumerate(events, 1):
         if kind == "kill":
             hit = _interrupt(proc, run_dir, mode, rng, startup_s)
@@ -329,15 +342,13 @@ def campaign(root: Path, kills: int, graceful: int = 0, chunks: int | None = Non
         else:  # the first process died before it created its run folder: nothing to resume
             assert not run_dir.exists(), f"{run_dir} exists without config.yaml"
             proc = Proc(pretrain_args(run_dir, chunks))
+        procs.append(proc)
         launch = {"saved": saved, "done": done, "event": event}
     rc = proc.finish()
     assert rc == 0, f"the final resume failed ({rc})\n{proc.describe()}"
     _check_resume(proc, launch, stats)
     assert not [line for line in proc.err if line.strip()], proc.describe()
     assert not leftovers(run_dir, ".tmp-") and not leftovers(run_dir, ".trash-"), "a save's leftovers remain"
-    stats["chunks"] = chunks
-    stats["seconds"] = round(time.monotonic() - t0, 1)
-    return stats
 
 
 def main(argv=None) -> int:
@@ -365,8 +376,12 @@ def main(argv=None) -> int:
         assert ref.finish() == 0, ref.describe()
         stats["leaves_compared"] = assert_same_run(root / "reference", root / "interrupted", *target)
     except AssertionError as e:
-        print(f"FAILED: {e}", flush=True)
+        print(f"FAILED (seed {seed}; replay with --seed {seed}): {e}", flush=True)
         return 1
+    finally:
+        if ref.alive():
+            ref.popen.kill()
+            ref.finish()
     stats.update(seed=seed, total_seconds=round(time.monotonic() - t0, 1))
     lost = stats["lost_chunks"]
     print(f"survived {stats['kills']} SIGKILLs ({', '.join(f'{n} {m}' for m, n in stats['moments'].items())}) "

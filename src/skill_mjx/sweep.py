@@ -24,7 +24,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from skill_mjx import checkpoint, envs
+from skill_mjx import checkpoint, envs, tblog
 from skill_mjx.config import ConfigError, from_dict, read_file
 from skill_mjx.evaluation import make_evaluator
 from skill_mjx.learner import hparams_from, make_train_step
@@ -87,7 +87,7 @@ def run_sweep(path: str | Path, write: bool = True, verbose: bool = True, run_di
             d.mkdir(parents=True)
             write_run_config(d, c)  # each point is a run folder of its own (transfer, plots)
             (d / "point.json").write_text(json.dumps(p))
-            writers.append((MetricsWriter(d), MetricsWriter(d, "eval")))
+            writers.append(tblog.with_tensorboard(MetricsWriter(d), MetricsWriter(d, "eval"), env.task_names))
             point_dirs.append(d)
     per_chunk = learner.env_steps_per_chunk
     n_chunks = max(1, -(-base.total_env_steps // per_chunk))
