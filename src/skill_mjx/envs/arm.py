@@ -159,9 +159,12 @@ class ArmEnv:
     def _extras(self, data: mjx.Data, mode: jax.Array) -> jax.Array:
         return self.family.extras(data, mode)[: self.extras_size]
 
-    def reset(self, key: jax.Array) -> State:
+    def reset(self, key: jax.Array, task: jax.Array | None = None) -> State:
+        """A new episode; the task id is given (evaluation) or drawn uniformly."""
         k_task, k_layout = jax.random.split(key)
-        task = jax.random.randint(k_task, (), 0, self.num_tasks, dtype=jnp.int32)
+        if task is None:
+            task = jax.random.randint(k_task, (), 0, self.num_tasks, dtype=jnp.int32)
+        task = jnp.asarray(task, jnp.int32)
         mode = self.task_mode[task]
         data = self.family.place(self.data0, k_layout, mode)
         zero = jnp.zeros((), jnp.float32)
