@@ -202,11 +202,21 @@ def device_info() -> dict:
 
 
 # ------------------------------------------------------------------------------- raw
+def _substeps(env) -> int | None:
+    return getattr(env, "substeps", None) or getattr(getattr(env, "spec", None), "substeps", None)
+
+
 def measure_raw(job: dict, out: Out, deadline: float) -> None:
-    """Random-action env steps/s: bare ``env.step`` (episode-long rollouts from a reset
-    state, whole final state returned so nothing is dead code) and the wrapped env."""
+    """Random-action env steps/s at the same env count, three ways, each a scan of
+    episode_length (mjx, task) or chunk_iters (wrapped) control steps per call:
+
+    mjx      the simulator alone: ``mjx.step`` x substeps with random ctrl
+             (bench/env_speed.py's `raw_fn`, the colleague's arm-speed script);
+    task     the task's own ``vmap(env.step)`` (physics + observation + reward),
+             from a reset state, whole final state returned (nothing is dead code);
+    wrapped  what the learner steps: `wrap` (episode limit, guard, auto-reset) + vmap.
+    """
     jax = _jax()
-    import jax.numpy as jnp
 
     from skill_mjx import envs
     from skill_mjx.envs import VmapEnv, wrap
@@ -215,9 +225,32 @@ def measure_raw(job: dict, out: Out, deadline: float) -> None:
     env = envs.make(task)
     L, A = env.episode_length, env.action_size
     C = job["chunk_iters"]
-    rec = {"kind": "raw", "task": task, "envs": E, "episode_length": L, "chunk_iters": C,
-           "substeps": getattr(env, "substeps", getattr(getattr(env, "spec", None), "substeps", None))}
+    substeps = _substeps(env)
+    rec = {"kind": "raw", "task": task, "envs": E, "episode_length": L, "chunk_iters": C, "substeps": substeps}
     key = jax.random.PRNGKey(0)
+
+    # mjx: the physics alone (env_speed.raw_fn), L control steps per call from the reset Data
+    try:
+        import env_speed
+
+        data0 = jax.jit(lambda k: jax.vmap(env.reset)(jax.random.split(k, E)).pipeline_state)(key)
+        raw = env_speed.raw_fn(env.model, E, env.mj_model.nu, substeps, L)
+        t = time.perf_counter()
+        raw_c = jax.jit(raw).lower(data0, key).compile()
+        rec["mjx_compile_s"] = time.perf_counter() - t
+        jax.block_until_ready(raw_c(data0, key))  # warm-up
+        box = {}
+
+        def run_mjx():
+            box["d"] = raw_c(data0, key)
+
+        calls, secs, _ = timed_runs(run_mjx, lambda: jax.block_until_ready(box["d"].qpos), job["measure_s"] / 3, deadline)
+        rec["mjx_env_steps_per_s"] = calls * L * E / secs
+        rec["mjx_physics_steps_per_s"] = rec["mjx_env_steps_per_s"] * substeps
+        rec["mjx_measured_s"] = secs
+        del box, data0
+    except Exception as e:  # noqa: BLE001  (env_speed.py is a colleague's script: optional here)
+        rec["mjx_error"] = f"{type(e).__name__}: {str(e)[:300]}"
 
     # bare: L control steps of vmap(env.step) from the reset state (the key is threaded through)
     def bare(s0, k):
@@ -241,7 +274,7 @@ def measure_raw(job: dict, out: Out, deadline: float) -> None:
     def run():
         holder["s"], holder["k"] = bare_c(s0, holder["k"])
 
-    calls, secs, _ = timed_runs(run, lambda: jax.block_until_ready(holder["s"].obs), job["measure_s"] / 2, deadline)
+    calls, secs, _ = timed_runs(run, lambda: jax.block_until_ready(holder["s"].obs), job["measure_s"] / 3, deadline)
     rec["bare_env_steps_per_s"] = calls * L * E / secs
     rec["bare_measured_s"] = secs
     del holder["s"]
@@ -269,7 +302,7 @@ def measure_raw(job: dict, out: Out, deadline: float) -> None:
     def run_w():
         holder["s"], holder["k"] = wrapped_c(holder["s"], holder["k"])
 
-    calls, secs, _ = timed_runs(run_w, lambda: jax.block_until_ready(holder["s"].obs), job["measure_s"] / 2, deadline)
+    calls, secs, _ = timed_runs(run_w, lambda: jax.block_until_ready(holder["s"].obs), job["measure_s"] / 3, deadline)
     rec["wrapped_env_steps_per_s"] = calls * C * E / secs
     rec["wrapped_measured_s"] = secs
     rec["peak_bytes"] = peak_bytes()
@@ -718,7 +751,7 @@ def plan(args, existing_done: set[str], tasks_known: list[str] | None) -> tuple[
 
     def add(job):
         if job["id"] in existing_done:
-            notes.append({"job": job["id"], "note": "already in benchmarks.json (use --fresh to rerun)"})
+            print(f"have  {job['id']}: already in benchmarks.json (--fresh reruns it)", flush=True)
         else:
             jobs.append(job)
 
@@ -735,7 +768,8 @@ def plan(args, existing_done: set[str], tasks_known: list[str] | None) -> tuple[
         for E in (sizes[:1] if quick and arm and not args.sizes else sizes):  # quick: MJX arm compiles take minutes on CPU
             sec = sorted(sections & {"train", "raw"})
             if sec:
-                add({"id": f"ours:{task}:{E}:{'+'.join(sec)}:rr={','.join(map(str, rrs))}", "type": "ours", "task": task, "envs": E,
+                rr_id = f":rr={','.join(map(str, rrs))}" if "train" in sec else ""
+                add({"id": f"ours:{task}:{E}:{'+'.join(sec)}{rr_id}", "type": "ours", "task": task, "envs": E,
                      "sections": sec, "rrs": rrs if "train" in sec else [], "chunk_iters": C, "measure_s": measure_s,
                      "est_s": (120 if arm else 40) * (1 + len(rrs)) if not quick else (150 if arm else 40)})
             if "brax" in sections and use_brax:
@@ -761,6 +795,7 @@ def run_job(job: dict, timeout_s: float, log_path: Path, inline: bool) -> list[d
     os.close(fd)
     t0 = time.perf_counter()
     status = "ok"
+    log_start = log_path.stat().st_size if log_path.exists() else 0
     if inline:
         rc = worker_main(job, res_path)
         status = "ok" if rc == 0 else f"exit {rc}"
@@ -787,7 +822,10 @@ def run_job(job: dict, timeout_s: float, log_path: Path, inline: bool) -> list[d
     if status != "ok":
         tail = ""
         if not inline and log_path.exists():
-            tail = " | ".join(log_path.read_text().splitlines()[-6:])[-600:]
+            with open(log_path, errors="replace") as f:
+                f.seek(log_start)
+                lines = [ln for ln in f.read().splitlines() if ln.strip() and not ln.startswith(("RESULT ", "====="))]
+            tail = " | ".join(lines[-6:])[-600:]
         records.append({"kind": "job-status", "job": job["id"], "error": status, "log_tail": tail})
     for r in records:
         r["job_wall_s"] = elapsed
@@ -851,7 +889,7 @@ def main(argv=None) -> int:
         brax_note = None if use_brax else "disabled (--no-brax)"
     args.no_brax = not use_brax
     jobs, notes = plan(args, done_jobs, dev["tasks"])
-    commands = list((prev or {}).get("commands", [])) + [command]
+    commands = list((prev or {}).get("commands", [])) + ([command] if jobs else [])
     meta = {"device": dev, "quick": args.quick, "brax_note": brax_note, "commands": commands}
 
     def save():
@@ -987,7 +1025,7 @@ def _rows(data):
 def _targets(r, rw, bx, ratio, speedup):
     out = []
     fam = r["task"].split("-")[0]
-    if ratio is not None and fam in ARM_FAMILIES and abs((r.get("rr") or 0) - 1) < 0.1:
+    if ratio is not None and fam in ARM_FAMILIES and r.get("rr_target") == 1:
         out.append(f"ratio ≥ {TARGETS['ratio_rr1_arm']:.0%} {_mark(ratio >= TARGETS['ratio_rr1_arm'])}")
     if speedup is not None:
         out.append(f"≥ {TARGETS['speedup']:.0f}× Brax {_mark(speedup >= TARGETS['speedup'])}")
@@ -1120,7 +1158,7 @@ def render_markdown(data: dict) -> str:
 def _main_table(L, data, rows):
     L.append("## Training speed vs the raw simulator and Brax SAC")
     L.append("")
-    L.append("| section | task | envs | RR (B×N, U) | ours env steps/s | raw env steps/s (bare / wrapped) | ratio | "
+    L.append("| section | task | envs | RR (B×N, U) | ours env steps/s | raw env steps/s (mjx / task / wrapped) | ratio | "
              "Brax env steps/s | speed-up | updates/s (ours / Brax) | compile s (ours / Brax 1st eval) | peak memory (ours / Brax) | targets |")
     L.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r, rw, bx in rows:
@@ -1137,7 +1175,8 @@ def _main_table(L, data, rows):
         brax_s = "error" if bx.get("error") and not bsps else (_si(bsps) if bx else (data.get("brax_note") or "not run") if r.get("rr_target") in (32, 32.0) else "—")
         L.append(
             f"| {'train' if r.get('batch') else 'raw'} | {r['task']} | {r['envs']} | {rr} | {ours_s} | "
-            f"{_si(bare)} / {_si(rw.get('wrapped_env_steps_per_s'))} | {'—' if ratio is None else f'{ratio:.2f}'} | {brax_s} | "
+            f"{_si(rw.get('mjx_env_steps_per_s'))} / {_si(bare)} / {_si(rw.get('wrapped_env_steps_per_s'))} | "
+            f"{'—' if ratio is None else f'{ratio:.2f}'} | {brax_s} | "
             f"{'—' if speedup is None else f'{speedup:.1f}×'} | {_si(r.get('updates_per_s'))} / {_si(bx.get('updates_per_s'))} | "
             f"{_s(r.get('compile_s'))} / {_s(bx.get('t_first_trained_eval_s'))} | {_mem(r.get('peak_bytes'))} / {_mem(bx.get('peak_bytes')) if bx else '—'} | "
             f"{_targets(r, rw, bx, ratio, speedup)} |"
@@ -1147,9 +1186,11 @@ def _main_table(L, data, rows):
              "`updates_per_iter` updates of all four networks, target update), AOT-compiled first (compile = trace + lower + "
              "XLA compile of the chunk), then warm-up chunks until every iteration learns, then chunks timed for the measure "
              "window (grouped dispatch, blocked on the result). Table 1 networks and defaults; N = 10.")
-    L.append("- **raw bare**: `vmap(env.step)` with uniform random actions, one episode-length scan per call from a reset "
-             "state (reset not timed); **wrapped**: the learner's env (`wrap`: episode limit, non-finite guard, auto-reset) "
-             "in a donated scan of `chunk_iters` steps. Ratio = ours / bare.")
+    L.append("- **raw**, uniform random actions, same env count: **mjx** = the simulator alone (`mjx.step` × substeps, "
+             "`bench/env_speed.py`'s `raw_fn`); **task** = the task's own `vmap(env.step)` (physics, observation, reward), "
+             "both one episode-length scan per call from a reset state (reset not timed); **wrapped** = the learner's env "
+             "(`wrap`: episode limit, non-finite guard, auto-reset) in a donated scan of `chunk_iters` steps. "
+             "**Ratio = ours / task** (the ceiling of training on that task).")
     L.append("- **Brax**: `brax.training.agents.sac.train` through `bench/brax_adapter.py`, same env count, batch = B·N "
              "transitions, `grad_updates_per_step` = our U (same RR); env steps/s = median of its own `training/sps` over "
              "the epochs after the first (the first includes its compile); updates/s = that × U / envs. "
@@ -1166,7 +1207,7 @@ def render_text(data: dict) -> str:
     dev = data["device"]
     lines = [f"{dev['device_kind']} | jax {dev['jax']} | brax {dev['brax'] or data.get('brax_note') or 'not installed'}"
              + (" | QUICK (tiny sizes)" if data.get("quick") else "")]
-    hdr = f"{'task':<20} {'envs':>6} {'RR':>5} {'ours/s':>9} {'raw/s':>9} {'ratio':>6} {'brax/s':>9} {'x brax':>7} {'upd/s':>8} {'comp s':>7} {'peak':>9}"
+    hdr = f"{'task':<20} {'envs':>6} {'RR':>5} {'ours/s':>9} {'mjx/s':>9} {'task/s':>9} {'ratio':>6} {'brax/s':>9} {'x brax':>7} {'upd/s':>8} {'comp s':>7} {'peak':>9}"
     lines += [hdr, "-" * len(hdr)]
     for r, rw, bx in _rows(data):
         ours, bare, bsps = r.get("env_steps_per_s"), rw.get("bare_env_steps_per_s"), bx.get("env_steps_per_s")
@@ -1174,7 +1215,7 @@ def render_text(data: dict) -> str:
         sp = f"{ours / bsps:.1f}" if ours and bsps else "—"
         o = "ERR" if r.get("error") else _si(ours)
         b = "ERR" if (bx.get("error") and not bsps) else _si(bsps)
-        lines.append(f"{r['task']:<20} {r['envs']:>6} {_rrs(r.get('rr')):>5} {o:>9} {_si(bare):>9} {ratio:>6} {b:>9} {sp:>7} "
+        lines.append(f"{r['task']:<20} {r['envs']:>6} {_rrs(r.get('rr')):>5} {o:>9} {_si(rw.get('mjx_env_steps_per_s')):>9} {_si(bare):>9} {ratio:>6} {b:>9} {sp:>7} "
                      f"{_si(r.get('updates_per_s')):>8} {_s(r.get('compile_s')):>7} {_mem(r.get('peak_bytes')):>9}")
     for r in sorted((r for r in data["records"] if r.get("kind") == "learner"), key=lambda r: r["batch"]):
         if r.get("updates_per_s"):
