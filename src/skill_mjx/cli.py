@@ -84,20 +84,6 @@ def cmd_sweep(args) -> int:
     return 0
 
 
-def _drop_closed_loop_callbacks(hook):
-    """After a failed checkpoint write (e.g. a full disk), orbax/tensorstore callbacks of the abandoned
-    writes reach an event loop already closed and end up here ("Event loop is closed"): harmless,
-    and they would spoil the one-line error. Everything else goes to `hook`."""
-
-    def filtered(unraisable):
-        if isinstance(unraisable.exc_value, RuntimeError) and str(unraisable.exc_value) == "Event loop is closed":
-            return
-        hook(unraisable)
-
-    filtered.skill_mjx = True
-    return filtered
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="skill_mjx", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -119,8 +105,6 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--exp", required=True, help="sweep file (.yaml/.toml)")
     s.set_defaults(func=cmd_sweep)
     args = parser.parse_args(argv)
-    if not getattr(sys.unraisablehook, "skill_mjx", False):  # kept until exit: such callbacks come late too
-        sys.unraisablehook = _drop_closed_loop_callbacks(sys.unraisablehook)
     from skill_mjx.checkpoint import CheckpointError, CheckpointWarning
     from skill_mjx.envs import UnknownTaskError
     from skill_mjx.envs.scene import UnsafeSceneError

@@ -16,6 +16,7 @@ import json
 import logging
 import os
 import signal
+import sys
 import time
 from pathlib import Path
 
@@ -42,6 +43,25 @@ class RunResult:
 
 class CheckpointSaveError(checkpoint.CheckpointError):
     """A checkpoint could not be written (e.g. the disk is full); training stopped, older checkpoints are intact."""
+
+
+def _quiet_abandoned_writes() -> None:
+    """After a failed save, orbax/tensorstore finish its other parallel writes in the background: asyncio
+    logs their errors as "never retrieved", absl logs orbax's, and callbacks reaching the closed event
+    loop raise "Event loop is closed" as unraisable. `CheckpointSaveError` reports the failure once;
+    these echoes of it are silenced for the rest of the process."""
+    for name in ("asyncio", "absl"):
+        logging.getLogger(name).setLevel(logging.CRITICAL)
+    hook = sys.unraisablehook
+    if getattr(hook, "skill_mjx_quiet", False):
+        return
+
+    def quiet(unraisable):
+        if not (isinstance(unraisable.exc_value, RuntimeError) and str(unraisable.exc_value) == "Event loop is closed"):
+            hook(unraisable)
+
+    quiet.skill_mjx_quiet = True
+    sys.unraisablehook = quiet
 
 
 def _per_task(sums, counts):
@@ -167,10 +187,13 @@ def train(
         absl_logger = logging.getLogger("absl")  # orbax logs its own traceback of a failed write
         level = absl_logger.level
         absl_logger.setLevel(logging.CRITICAL)
+        failed = False
         try:
             checkpoint.save(run_dir, chunk * per_chunk, state, config,
                             extra={"chunk": chunk, "evals": len(evals)}, keep=config.checkpoint_keep)
         except Exception as e:  # OSError from our writes; tensorstore errors (ValueError) from orbax's
+            failed = True
+            _quiet_abandoned_writes()
             full = (isinstance(e, OSError) and e.errno == errno.ENOSPC) or "No space left on device" in str(e)
             first = (str(e).strip().splitlines() or [""])[0][:300]
             reason = "no space left on device" if full else f"{type(e).__name__}: {first}"
@@ -180,7 +203,8 @@ def train(
                 f"training stopped after chunk {chunk}; newest intact checkpoint: {kept[-1] if kept else 'none'}"
             ) from e
         finally:
-            absl_logger.setLevel(level)
+            if not failed:  # after a failure it stays quiet (see _quiet_abandoned_writes)
+                absl_logger.setLevel(level)
 
     interrupted = False
     with _StopFlag() as stop:
