@@ -29,9 +29,10 @@ ARM_TASKS = sorted(arm.TASKS)
 class Compiled:
     """A task's wrapped, vmapped env with reset and step compiled ahead of time.
 
-    Compiles run in a thread pool as soon as the module's fixture is set up
-    (XLA releases the GIL), so on a machine with free cores the six arm
-    programs compile side by side while the first tests already run.
+    Programs are traced here, in the main thread and a fixed order (so their
+    text, hence their persistent-cache keys, are the same every run), and
+    compiled in a thread pool (XLA releases the GIL): on a machine with free
+    cores the six arm programs compile side by side while the first tests run.
     """
 
     def __init__(self, name: str, pool: ThreadPoolExecutor):
@@ -40,12 +41,12 @@ class Compiled:
         key = jax.random.PRNGKey(0)
         state_shape = jax.eval_shape(self.venv.reset, key)
         action = jax.ShapeDtypeStruct((N_ENVS, self.env.action_size), jnp.float32)
-        self._reset = pool.submit(lambda: jax.jit(self.venv.reset).lower(key).compile())
-        self._step = pool.submit(lambda: jax.jit(self.venv.step).lower(state_shape, action).compile())
         place = jax.vmap(self.env.family.place, in_axes=(None, 0, 0))
         modes = jax.ShapeDtypeStruct((N_ENVS,), jnp.int32)
         keys = jax.random.split(key, N_ENVS)
-        self._place = pool.submit(lambda: jax.jit(place).lower(self.env.data0, keys, modes).compile())
+        self._reset = pool.submit(jax.jit(self.venv.reset).lower(key).compile)
+        self._step = pool.submit(jax.jit(self.venv.step).lower(state_shape, action).compile)
+        self._place = pool.submit(jax.jit(place).lower(self.env.data0, keys, modes).compile)
 
     def reset(self, key):
         return self._reset.result()(key)
@@ -208,3 +209,15 @@ def test_registered_arm_task_runs_finite(compiled, name):
     assert set(state.metrics) >= {"success", "goal_distance"}
     if env.family_name == "railpush":
         assert "table_contact" in state.metrics
+
+
+def test_reset_with_given_task_lays_out_that_task():
+    env = envs.make("lwall-pretrain")
+    reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
+    keys = jax.random.split(jax.random.PRNGKey(8), 3)
+    lift = reset(keys, jnp.int32(env.task_names.index("lift")))
+    push = reset(keys, jnp.int32(env.task_names.index("push")))
+    assert np.all(_np(lift.info["task"]) == 1) and np.all(_np(push.info["task"]) == 0)
+    np.testing.assert_allclose(_np(lift.obs[:, 33]), env.lift_height, atol=1e-6)  # goal above the block
+    np.testing.assert_allclose(_np(lift.obs[:, 31:33]), _np(lift.obs[:, 21:23]), atol=1e-6)
+    np.testing.assert_allclose(_np(push.obs[:, 33]), arm_tasks.BLOCK_HALF, atol=1e-6)  # goal on the floor
