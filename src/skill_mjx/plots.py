@@ -42,9 +42,8 @@ import numpy as np  # noqa: E402
 
 from skill_mjx import checkpoint, envs  # noqa: E402
 from skill_mjx.evaluation import rollout  # noqa: E402
-from skill_mjx.learner import hparams_from, make_train_step  # noqa: E402
 from skill_mjx.losses import segments  # noqa: E402
-from skill_mjx.train import read_run_config  # noqa: E402
+from skill_mjx.train import read_run_config, restore_run  # noqa: E402
 
 BLOCK_XY = slice(21, 23)  # arm observation: block position x, y (z at 23)
 BLOCK_Z, GOAL_XY = 23, slice(31, 33)
@@ -131,11 +130,7 @@ def aggregate(curves: list[tuple[np.ndarray, np.ndarray]]):
 
 def load_run(run_dir):
     """Restore a pretraining run's final checkpoint: (nets, params, norm, config, env)."""
-    cfg = read_run_config(run_dir)
-    env = envs.make(cfg.task)
-    learner = make_train_step(cfg, env)
-    target = jax.eval_shape(lambda: learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))
-    state, _ = checkpoint.restore(run_dir, target, cfg)
+    learner, state, cfg, env = restore_run(run_dir)
     return learner.nets, state.params, state.norm, cfg, env
 
 

@@ -95,6 +95,20 @@ def read_run_config(run_dir: str | Path) -> Config:
     return from_dict(read_file(path))  # data only; a garbled file is a ConfigError
 
 
+def restore_run(run_dir: str | Path, step: int | None = None):
+    """A run folder's learner and restored state: (learner, state, config, env).
+
+    The one place that rebuilds a run from its config.yaml and checkpoint
+    (transfer, plots and the API go through it).
+    """
+    cfg = read_run_config(run_dir)
+    env = envs.make(cfg.task)
+    learner = make_train_step(cfg, env)
+    target = jax.eval_shape(lambda: learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))
+    state, _ = checkpoint.restore(run_dir, target, cfg, step=step)
+    return learner, state, cfg, env
+
+
 def _cut_jsonl(path: Path, keep: int) -> list[dict]:
     """Keep the first `keep` records of a JSONL file (atomically) and of its CSV twin."""
     # Only the first `keep` lines are parsed: a line torn by a kill after the checkpoint is dropped.

@@ -133,15 +133,9 @@ class SkillEnv:
 
 def load_skills(run_dir):
     """Restore a pretraining run's frozen pieces: (Skills, its Config)."""
-    from skill_mjx import checkpoint, envs
-    from skill_mjx.learner import hparams_from, make_train_step
-    from skill_mjx.train import read_run_config
+    from skill_mjx.train import restore_run
 
-    cfg = read_run_config(run_dir)
-    env = envs.make(cfg.task)
-    learner = make_train_step(cfg, env)
-    target = jax.eval_shape(lambda: learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))
-    state, _ = checkpoint.restore(run_dir, target, cfg)
+    learner, state, cfg, _ = restore_run(run_dir)
     return Skills(learner.nets, state.params.policy, state.params.embedding, state.norm, state.params.inference), cfg
 
 
