@@ -174,23 +174,40 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--soak-chunk", type=int, default=500, help="steps per compiled soak chunk")
     p.add_argument("--out", type=Path, default=Path("docs/env-speed.md"), help="markdown table")
     p.add_argument("--json", type=Path, default=None, help="also write all numbers as JSON")
+    p.add_argument("--budget-s", type=float, default=0.0, help="start no measurement after this many seconds (0: no limit)")
     args = p.parse_args(argv)
 
-    rows, soaks = [], []
+    rows, soaks, skipped = [], [], []
+    t_start = time.perf_counter()
+
+    def write():  # after every measurement: a run cut short keeps what it measured
+        text = table(rows, soaks) + "".join(f"\nnot run (budget): {s}\n" for s in skipped)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = args.out.with_suffix(".tmp")
+        tmp.write_text(text)
+        tmp.replace(args.out)
+        if args.json is not None:
+            args.json.write_text(json.dumps({"rows": rows, "soaks": soaks, "skipped": skipped}, indent=1))
+        return text
+
+    def over_budget(what: str) -> bool:
+        if args.budget_s and time.perf_counter() - t_start > args.budget_s:
+            skipped.append(what)
+            return True
+        return False
+
     for family in args.families:
         for n in args.sizes:
-            row = bench_family(family, n, args.steps)
-            rows.append(row)
-            print(json.dumps(row), file=sys.stderr, flush=True)
-        if args.soak_envs > 0:
-            soak = soak_family(family, args.soak_envs, args.soak_steps, args.soak_chunk)
-            soaks.append(soak)
-            print(json.dumps(soak), file=sys.stderr, flush=True)
-    text = table(rows, soaks)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
-    if args.json is not None:
-        args.json.write_text(json.dumps({"rows": rows, "soaks": soaks}, indent=1))
+            if over_budget(f"{family} at {n} envs"):
+                continue
+            rows.append(bench_family(family, n, args.steps))
+            print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
+            write()
+        if args.soak_envs > 0 and not over_budget(f"soak {family}"):
+            soaks.append(soak_family(family, args.soak_envs, args.soak_steps, args.soak_chunk))
+            print(json.dumps(soaks[-1]), file=sys.stderr, flush=True)
+            write()
+    text = write()
     print(text)
     return 0
 

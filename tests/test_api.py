@@ -43,14 +43,14 @@ def tiny_pretrain(tmp_path_factory) -> Path:
 
 
 def tiny_transfer(tmp_path_factory) -> Path:
-    """A tiny transfer run of `tiny_pretrain` (one chunk); transfer.json as the CLI writes it."""
+    """A tiny transfer run of `tiny_pretrain` (one chunk); run_transfer writes its transfer.json."""
     if "transfer" not in _RUNS:
         from skill_mjx.transfer import run_transfer
 
         pre = tiny_pretrain(tmp_path_factory)
         cfg = tiny_config(total_env_steps=1000, z_period=10, history=0, run_dir=str(pre.parent), run_name="transfer")
         result, _ = run_transfer(cfg, "pointmass", "ours", str(pre), verbose=False)
-        (result.run_dir / "transfer.json").write_text(json.dumps({"family": "pointmass", "method": "ours", "ckpt": str(pre)}))
+        assert json.loads((result.run_dir / "transfer.json").read_text())["z_period"] == 10
         _RUNS["transfer"] = result.run_dir
     return _RUNS["transfer"]
 

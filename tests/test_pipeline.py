@@ -105,7 +105,9 @@ def test_transfer_cli_round_trip_and_method_checks(tmp_path, pretrained):
     res = cli("transfer", "--task", "pointmass", "--method", "ours", "--ckpt", str(pretrained), *TINY,
               "total_env_steps=1000", "history=0", f"run_dir={tmp_path}", "run_name=t")
     assert res.returncode == 0, res.stderr
-    assert json.loads((tmp_path / "t" / "transfer.json").read_text())["method"] == "ours"
+    info = json.loads((tmp_path / "t" / "transfer.json").read_text())
+    assert info["method"] == "ours" and info["family"] == "pointmass" and info["ckpt"] == str(pretrained)
+    assert info["z_period"] == 10  # transfer-pointmass.yaml's controller period
     res = cli("transfer", "--task", "pointmass", "--method", "taskid", "--ckpt", str(pretrained))
     assert res.returncode == 2 and "needs skills pretrained with embedding=taskid" in res.stderr
     res = cli("transfer", "--task", "pointmass", "--method", "scratch", *TINY, "total_env_steps=500",

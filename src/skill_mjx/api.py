@@ -383,13 +383,10 @@ def is_transfer_run(run_dir) -> bool:
     return (Path(run_dir) / "transfer.json").is_file()
 
 
-def _restore(run_dir: Path, cfg: Config, env, step: int | None):
-    from skill_mjx import checkpoint
-    from skill_mjx.learner import hparams_from, make_train_step
+def _restore(run_dir: Path, env, step: int | None):
+    from skill_mjx.train import restore_run
 
-    learner = make_train_step(cfg, env, donate=False)
-    target = jax.eval_shape(lambda: learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))
-    state, _ = checkpoint.restore(run_dir, target, cfg, step)
+    learner, state, _, _ = restore_run(run_dir, step=step, env=env, donate=False)
     return learner.nets, state.params, state.norm
 
 
@@ -445,7 +442,7 @@ def load(run_dir, *, step: int | None = None) -> SkillModel | TransferModel:
             raise ConfigError(f"{run_dir} trained on the transfer task {cfg.task!r} but has no transfer.json "
                               "(family, method, ckpt); write one to load it")
         env = envs.make(cfg.task)
-        nets, params, norm = _restore(run_dir, cfg, env, step)
+        nets, params, norm = _restore(run_dir, env, step)
         return SkillModel(params=params, norm=norm, nets=nets, env=env, config=cfg, run_dir=str(run_dir))
 
     from skill_mjx.transfer import check_method, transfer_env
@@ -460,7 +457,7 @@ def load(run_dir, *, step: int | None = None) -> SkillModel | TransferModel:
         skills = load(_find_ckpt(info["ckpt"], run_dir))
     z_period = _transfer_z_period(run_dir, info, cfg)
     train_env = transfer_env(family, method, _as_skills(skills) if skills is not None else None, z_period)
-    nets, params, norm = _restore(run_dir, cfg, train_env, step)
+    nets, params, norm = _restore(run_dir, train_env, step)
     return TransferModel(params=params, norm=norm, skills=skills, nets=nets, env=envs.make(family, stage="transfer"),
                          train_env=train_env, config=cfg, method=method, family=family, z_period=z_period,
                          run_dir=str(run_dir))

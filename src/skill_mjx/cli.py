@@ -12,7 +12,6 @@ with nothing written.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import warnings
 from pathlib import Path
@@ -71,7 +70,6 @@ def cmd_transfer(args) -> int:
     check_method(args.method, None)
     cfg = _config_for(None, args.config, args.overrides, default_name=f"transfer-{args.task}")
     (result, _) = run_transfer(cfg, args.task, args.method, args.ckpt)
-    (result.run_dir / "transfer.json").write_text(json.dumps({"family": args.task, "method": args.method, "ckpt": args.ckpt}))
     print(f"run folder: {result.run_dir}")
     return 0
 

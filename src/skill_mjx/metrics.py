@@ -74,12 +74,14 @@ class Progress:
         self.stream = stream
         self.start = time.perf_counter()
 
-    def report(self, steps: int, sps: float, ret, succ, extra: str = "") -> None:
+    def report(self, steps: int, sps: float | None, ret, succ, extra: str = "") -> None:
+        """sps=None: the first chunk of a process, whose time is mostly compilation."""
         pct = 100.0 * steps / max(self.total, 1)
         fmt = lambda xs: " ".join(f"{n}={x:.2f}" if x is not None else f"{n}=-" for n, x in zip(self.names, xs))  # noqa: E731
         line = (
-            f"[{pct:5.1f}%] steps {steps:,}/{self.total:,} | {sps:,.0f} env steps/s | "
-            f"return {fmt(ret)} | success {fmt(succ)}"
+            f"[{pct:5.1f}%] steps {steps:,}/{self.total:,} | "
+            + ("compiled, first chunk | " if sps is None else f"{sps:,.0f} env steps/s | ")
+            + f"return {fmt(ret)} | success {fmt(succ)}"
         )
         if extra:
             line += f" | {extra}"

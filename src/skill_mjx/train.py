@@ -17,6 +17,7 @@ import logging
 import os
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -48,20 +49,38 @@ class CheckpointSaveError(checkpoint.CheckpointError):
 def _quiet_abandoned_writes() -> None:
     """After a failed save, orbax/tensorstore finish its other parallel writes in the background: asyncio
     logs their errors as "never retrieved", absl logs orbax's, and callbacks reaching the closed event
-    loop raise "Event loop is closed" as unraisable. `CheckpointSaveError` reports the failure once;
-    these echoes of it are silenced for the rest of the process."""
+    loop raise "Event loop is closed" (as unraisable, or in orbax's writer threads). `CheckpointSaveError`
+    reports the failure once; these echoes of it are silenced for the rest of the process."""
     for name in ("asyncio", "absl"):
         logging.getLogger(name).setLevel(logging.CRITICAL)
+
+    def closed_loop(exc) -> bool:
+        return isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"
+
     hook = sys.unraisablehook
-    if getattr(hook, "skill_mjx_quiet", False):
-        return
+    if not getattr(hook, "skill_mjx_quiet", False):
+        def quiet(unraisable):
+            if not closed_loop(unraisable.exc_value):
+                hook(unraisable)
 
-    def quiet(unraisable):
-        if not (isinstance(unraisable.exc_value, RuntimeError) and str(unraisable.exc_value) == "Event loop is closed"):
-            hook(unraisable)
+        quiet.skill_mjx_quiet = True
+        sys.unraisablehook = quiet
+    thread_hook = threading.excepthook
+    if not getattr(thread_hook, "skill_mjx_quiet", False):
+        def quiet_thread(args):
+            if not closed_loop(args.exc_value):
+                thread_hook(args)
 
-    quiet.skill_mjx_quiet = True
-    sys.unraisablehook = quiet
+        quiet_thread.skill_mjx_quiet = True
+        threading.excepthook = quiet_thread
+    except_hook = sys.excepthook  # a C callback's error printed through PyErr_Print
+    if not getattr(except_hook, "skill_mjx_quiet", False):
+        def quiet_except(exc_type, exc, tb):
+            if not closed_loop(exc):
+                except_hook(exc_type, exc, tb)
+
+        quiet_except.skill_mjx_quiet = True
+        sys.excepthook = quiet_except
 
 
 def _per_task(sums, counts):
@@ -95,15 +114,17 @@ def read_run_config(run_dir: str | Path) -> Config:
     return from_dict(read_file(path))  # data only; a garbled file is a ConfigError
 
 
-def restore_run(run_dir: str | Path, step: int | None = None):
+def restore_run(run_dir: str | Path, step: int | None = None, env=None, donate: bool = True):
     """A run folder's learner and restored state: (learner, state, config, env).
 
     The one place that rebuilds a run from its config.yaml and checkpoint
-    (transfer, plots and the API go through it).
+    (transfer, plots and the API go through it). env: the env the run trained
+    on when it is not the registered ``config.task`` (a transfer run's skill
+    env); donate=False keeps the returned state usable after a learner step.
     """
     cfg = read_run_config(run_dir)
-    env = envs.make(cfg.task)
-    learner = make_train_step(cfg, env)
+    env = envs.make(cfg.task) if env is None else env
+    learner = make_train_step(cfg, env, donate=donate)
     target = jax.eval_shape(lambda: learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))
     state, _ = checkpoint.restore(run_dir, target, cfg, step=step)
     return learner, state, cfg, env
@@ -248,7 +269,7 @@ def train(
                     eval_writer.write(ev_record)
                 last_eval = "eval success " + " ".join(f"{s:.2f}" for s in ev_record["success"])
             if verbose:
-                progress.report(steps, record["env_steps_per_s"] if c > start_chunk else 0.0, record["return"],
+                progress.report(steps, record["env_steps_per_s"] if c > start_chunk else None, record["return"],
                                 record["success"], last_eval)
             if (c + 1) % ckpt_period == 0 or c + 1 == n_chunks or stop.signal is not None:
                 save(c + 1)

@@ -23,6 +23,9 @@ Methods (DESIGN "Transfer"):
 from __future__ import annotations
 
 import dataclasses
+import json
+import os
+from pathlib import Path
 from typing import Any
 
 import jax
@@ -193,7 +196,14 @@ def run_transfer(config, family: str, method: str, ckpt: str | None, **train_kw)
     z_period = config.z_period or 10
     env = transfer_env(family, method, skills, z_period)
     cfg = config.replace(embedding="none", z_period=0, task=env.name)
-    return train(cfg, env=env, **train_kw), skills
+    result = train(cfg, env=env, **train_kw)
+    if result.run_dir is not None:  # what the run is, for `skill_mjx.load`, `make plot` and `make eval`
+        info = {"family": family, "method": method, "ckpt": None if ckpt is None else str(ckpt),
+                "z_period": 1 if method == "scratch" else z_period}
+        tmp = Path(result.run_dir) / "transfer.json.tmp"
+        tmp.write_text(json.dumps(info))
+        os.replace(tmp, Path(result.run_dir) / "transfer.json")
+    return result, skills
 
 
 def _families():

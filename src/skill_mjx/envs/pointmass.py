@@ -97,14 +97,19 @@ class PointMass:
 
     def step(self, state: State, action: jax.Array) -> State:
         data = physics_step(self.model, state.pipeline_state, jnp.clip(action, -1.0, 1.0), self.spec.substeps)
-        success = self.in_goal(data.qpos[:2], state.info["task"]).astype(jnp.float32)
+        success, info = self._success(state, data.qpos[:2])
         return state.replace(
             pipeline_state=data,
             obs=self._obs(data),
             reward=success,
             done=jnp.zeros((), jnp.float32),
             metrics={"success": success},
+            info=info,
         )
+
+    def _success(self, state: State, pos: jax.Array) -> tuple[jax.Array, dict]:
+        """(success of this step, the next info); reward = success (sparse)."""
+        return self.in_goal(pos, state.info["task"]).astype(jnp.float32), state.info
 
 
 class PointMassSequence(PointMass):
@@ -132,16 +137,7 @@ class PointMassSequence(PointMass):
         info = dict(state.info, extras=jnp.zeros((1,), jnp.float32))
         return state.replace(info=info)
 
-    def step(self, state: State, action: jax.Array) -> State:
-        data = physics_step(self.model, state.pipeline_state, jnp.clip(action, -1.0, 1.0), self.spec.substeps)
-        pos = data.qpos[:2]
+    def _success(self, state: State, pos: jax.Array) -> tuple[jax.Array, dict]:
         phase = jnp.maximum(state.info["extras"][0], self._inside(pos, self.left).astype(jnp.float32))
         success = (phase * self._inside(pos, self.right)).astype(jnp.float32)
-        return state.replace(
-            pipeline_state=data,
-            obs=self._obs(data),
-            reward=success,
-            done=jnp.zeros((), jnp.float32),
-            metrics={"success": success},
-            info=dict(state.info, extras=phase[None]),
-        )
+        return success, dict(state.info, extras=phase[None])
