@@ -145,3 +145,19 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, args, message):
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], res.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_sweep_grid_override_replaces_and_adds_axes(tmp_path):
+    from skill_mjx.config import ConfigError
+    from skill_mjx.sweep import load_sweep
+
+    sweep = tmp_path / "sweep.yaml"
+    sweep.write_text(yaml.safe_dump({"task": "pointmass-4goal", "grid": {"alpha2": [0.01, 0.1], "seed": [0, 1, 2]}}))
+    _, points = load_sweep(sweep)
+    assert len(points) == 6
+    _, points = load_sweep(sweep, {"alpha2": [0.02], "alpha1": [0.1, 0.3]})
+    assert points == [{"alpha2": 0.02, "seed": s, "alpha1": a} for s in (0, 1, 2) for a in (0.1, 0.3)]
+    with pytest.raises(ConfigError, match="not a traced setting"):
+        load_sweep(sweep, {"num_envs": [4]})
+    with pytest.raises(ConfigError, match="alpha1 must be >= 0"):
+        load_sweep(sweep, {"alpha1": [-1.0]})

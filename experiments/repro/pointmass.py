@@ -22,6 +22,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import yaml
 
 from skill_mjx import envs
 from skill_mjx.evaluation import rollout
@@ -80,7 +81,9 @@ def analyse_point(point_dir: Path, key):
         "task": cfg.task,
         "embedding": cfg.embedding,
         "seed": cfg.seed,
+        "alpha1": cfg.alpha1,
         "alpha2": cfg.alpha2,
+        "alpha3": cfg.alpha3,
         "success": [float(np.mean(np.asarray(succ)[np.asarray(tasks) == t])) for t in range(T)],
         "goals_reached": per_task_goals,
         "n_goals_reached": len({g for gs in per_task_goals.values() for g in gs}),
@@ -99,7 +102,15 @@ def main():
     ap.add_argument("--quick", action="store_true", help="tiny CPU smoke run")
     ap.add_argument("--cpu", action="store_true", help="laptop-scale settings (docs/results.md, CPU rows)")
     ap.add_argument("--runs", default=None, help="where the run folders go (default <out>/runs)")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override base settings (after --cpu)")
+    ap.add_argument("--grid", nargs="*", default=[], metavar="KEY=V1,V2",
+                    help="replace or add grid axes, e.g. alpha2=0.02,0.05 seed=0,1")
+    ap.add_argument("--tag", default="", help="suffix of the experiment names in the results (a variant's own entry)")
     args = ap.parse_args()
+    from skill_mjx.config import parse_overrides
+
+    overrides = {**(QUICK if args.quick else CPU if args.cpu else {}), **parse_overrides(args.set)}
+    grid = {k: [yaml.safe_load(x) for x in v.split(",")] for k, v in (g.split("=", 1) for g in args.grid)}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     names = [n for n in EXPERIMENTS if not args.only or n in args.only.split(",")]
@@ -109,18 +120,21 @@ def main():
         results = json.loads(path.read_text())
     for name in names:
         t0 = time.perf_counter()
-        run_dir, summary, _ = run_sweep(HERE / EXPERIMENTS[name], verbose=False, run_dir=args.runs or str(out / "runs"), overrides=QUICK if args.quick else CPU if args.cpu else None)
+        run_dir, summary, _ = run_sweep(HERE / EXPERIMENTS[name], verbose=False, run_dir=args.runs or str(out / "runs"),
+                                        overrides=overrides or None, grid=grid or None)
         wall = time.perf_counter() - t0
         points, arrays = [], {}
         for i, d in enumerate(sorted((run_dir / "points").iterdir(), key=lambda p: int(p.name))):
             res, arr = analyse_point(d, jax.random.PRNGKey(123))
             points.append(res)
             arrays.update({f"point{i}_{k}": v for k, v in arr.items()})
-        np.savez_compressed(out / f"{name}-trajectories.npz", **arrays)
+        entry = name + args.tag
+        np.savez_compressed(out / f"{entry}-trajectories.npz", **arrays)
         cfg = json.loads(json.dumps(summary))
-        results["experiments"][name] = {"file": EXPERIMENTS[name], "wall_s": wall, "sweep": cfg, "points": points}
+        results["experiments"][entry] = {"file": EXPERIMENTS[name], "wall_s": wall, "sweep": cfg, "points": points,
+                                         "set": args.set, "grid": args.grid, "device_kind": jax.devices()[0].device_kind}
         path.write_text(json.dumps(results))
-        print(f"{name}: {wall:.0f}s  alpha2={[p['alpha2'] for p in points]}  goals={[p['n_goals_reached'] for p in points]}  success={[p['success'] for p in points]}  "
+        print(f"{entry}: {wall:.0f}s  alpha2={[p['alpha2'] for p in points]}  goals={[p['n_goals_reached'] for p in points]}  success={[p['success'] for p in points]}  "
               f"inf_err={[round(p['inference_error_mean'], 3) for p in points]}", flush=True)
 
 

@@ -34,21 +34,23 @@ from skill_mjx.train import make_run_dir, write_run_config
 TRACED = ("alpha1", "alpha2", "alpha3", "lr_policy", "lr_q", "lr_inference", "tau", "seed")
 
 
-def load_sweep(path: str | Path):
-    """-> (base Config, list of grid points as dicts). Raises ConfigError on bad input."""
+def load_sweep(path: str | Path, grid: dict | None = None):
+    """-> (base Config, list of grid points as dicts). Raises ConfigError on bad input.
+
+    grid: axes (key -> list of values) that replace the file's axes of the same key or add new ones."""
     path = Path(path)
     data = read_file(path)
     if not isinstance(data, dict):
         raise ConfigError(f"sweep file {path} must be a mapping")
     data = dict(data)
-    grid = data.pop("grid", None)
+    file_grid = data.pop("grid", None)
     base_file = data.pop("base", None)
-    if not isinstance(grid, dict) or not grid:
+    if not isinstance(file_grid, dict) or not file_grid:
         raise ConfigError(f"sweep file {path} needs a non-empty 'grid' mapping of axes to lists")
     values = read_file(path.parent / base_file) if base_file else {}
     cfg = from_dict({**values, **data})
     axes = {}
-    for key, vals in grid.items():
+    for key, vals in {**file_grid, **(grid or {})}.items():
         if key not in TRACED:
             raise ConfigError(f"sweep axis {key!r} is not a traced setting; axes may be {', '.join(TRACED)}")
         if not isinstance(vals, list) or not vals:
@@ -61,10 +63,10 @@ def load_sweep(path: str | Path):
 
 
 def run_sweep(path: str | Path, write: bool = True, verbose: bool = True, run_dir: str | None = None,
-              overrides: dict | None = None):
+              overrides: dict | None = None, grid: dict | None = None):
     """Train every grid point of the sweep file `path`; `run_dir` overrides the file's output root,
-    `overrides` (key -> value) any other base setting."""
-    base, points = load_sweep(path)
+    `overrides` (key -> value) any other base setting, `grid` (key -> list) axes of the grid."""
+    base, points = load_sweep(path, grid)
     if run_dir is not None:
         base = base.replace(run_dir=str(run_dir))
     if overrides:
