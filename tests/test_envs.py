@@ -97,3 +97,23 @@ def test_scene_escaping_its_folder_is_refused(tmp_path):
     with pytest.raises(UnsafeSceneError, match="points outside"):
         check_scene(root / "bad_asset.xml", root)
     assert load_model("ok.xml", str(root)).nq == 0
+
+
+def test_cone_reward_peaks_at_the_goal_centre_and_is_zero_outside():
+    import dataclasses
+
+    from skill_mjx.envs import pointmass as pm
+
+    flat = pm.PointMass(pm.TASKS["pointmass-4goal"])
+    cone = pm.PointMass(dataclasses.replace(pm.TASKS["pointmass-4goal"], name="cone", reward="cone"))
+    state = cone.reset(jax.random.PRNGKey(0))
+    up = np.array(pm.UP)
+    for pos, want_cone, want_flat in [(up, 1.0, 1.0), (up + [0.075, 0.0], 0.5, 1.0), (up + [0.0, -0.12], 0.2, 1.0),
+                                      (up + [0.2, 0.0], 0.0, 0.0), (np.zeros(2), 0.0, 0.0), (np.array(pm.LEFT), 1.0, 1.0)]:
+        pos = jnp.asarray(pos, jnp.float32)
+        success = cone.in_goal(pos, state.info["task"]).astype(jnp.float32)
+        assert float(success) == want_flat
+        np.testing.assert_allclose(float(cone._reward(state, pos, success)), want_cone, atol=1e-5)
+        assert float(flat._reward(state, pos, success)) == want_flat
+    with pytest.raises(ValueError, match="'flat' or 'cone'"):
+        dataclasses.replace(pm.TASKS["pointmass-4goal"], reward="gauss")

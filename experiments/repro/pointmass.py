@@ -105,12 +105,22 @@ def main():
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override base settings (after --cpu)")
     ap.add_argument("--grid", nargs="*", default=[], metavar="KEY=V1,V2",
                     help="replace or add grid axes, e.g. alpha2=0.02,0.05 seed=0,1")
+    ap.add_argument("--reward", choices=("flat", "cone"), default="flat",
+                    help="point-mass goal reward: flat (1 inside a goal, the registered tasks) or cone (1 - d/radius inside)")
     ap.add_argument("--tag", default="", help="suffix of the experiment names in the results (a variant's own entry)")
     args = ap.parse_args()
     from skill_mjx.config import parse_overrides
 
     overrides = {**(QUICK if args.quick else CPU if args.cpu else {}), **parse_overrides(args.set)}
     grid = {k: [yaml.safe_load(x) for x in v.split(",")] for k, v in (g.split("=", 1) for g in args.grid)}
+    if args.reward != "flat":  # variants of the registered point-mass tasks, registered in this process
+        import dataclasses
+
+        from skill_mjx.envs import pointmass as pm
+
+        for task, spec in pm.TASKS.items():
+            variant = dataclasses.replace(spec, name=f"{task}-{args.reward}", reward=args.reward)
+            envs.register(variant.name, lambda v=variant: pm.PointMass(v))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     names = [n for n in EXPERIMENTS if not args.only or n in args.only.split(",")]
@@ -120,8 +130,13 @@ def main():
         results = json.loads(path.read_text())
     for name in names:
         t0 = time.perf_counter()
+        over = dict(overrides)
+        if args.reward != "flat":
+            from skill_mjx.sweep import load_sweep
+
+            over["task"] = f"{load_sweep(HERE / EXPERIMENTS[name])[0].task}-{args.reward}"
         run_dir, summary, _ = run_sweep(HERE / EXPERIMENTS[name], verbose=False, run_dir=args.runs or str(out / "runs"),
-                                        overrides=overrides or None, grid=grid or None)
+                                        overrides=over or None, grid=grid or None)
         wall = time.perf_counter() - t0
         points, arrays = [], {}
         for i, d in enumerate(sorted((run_dir / "points").iterdir(), key=lambda p: int(p.name))):

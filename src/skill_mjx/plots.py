@@ -383,7 +383,7 @@ def plot_run(run_dir, out=None, samples: int = 8, seed: int = 0) -> list[Path]:
         return [p for p in written if p]
     nets, params, norm, cfg, env = load_run(run_dir)
     data = sample_rollouts(nets, params, norm, env, cfg.episode_length or env.episode_length, samples, seed)
-    title = f"{run_dir.name}: {cfg.task}, {cfg.embedding} embedding, α2={cfg.alpha2:g}"
+    title = f"{run_dir.name}\n{cfg.task}, {cfg.embedding} embedding, α1={cfg.alpha1:g} α2={cfg.alpha2:g} α3={cfg.alpha3:g}"
     written.append(plot_trajectories(env, data, out, title))
     if nets.spec.learned:
         errors = inference_error(nets, params, norm, data["obs"], data["action"], data["z"])

@@ -36,6 +36,11 @@ class PointMassTask:
     episode_length: int = 50
     substeps: int = 5
     start_noise: float = 0.02
+    reward: str = "flat"  # "flat": 1 inside a goal disc; "cone": 1 - d/radius inside (peaks at the centre)
+
+    def __post_init__(self):
+        if self.reward not in ("flat", "cone"):
+            raise ValueError(f"point-mass reward must be 'flat' or 'cone', got {self.reward!r}")
 
 
 TASKS = {
@@ -101,15 +106,24 @@ class PointMass:
         return state.replace(
             pipeline_state=data,
             obs=self._obs(data),
-            reward=success,
+            reward=self._reward(state, data.qpos[:2], success),
             done=jnp.zeros((), jnp.float32),
             metrics={"success": success},
             info=info,
         )
 
     def _success(self, state: State, pos: jax.Array) -> tuple[jax.Array, dict]:
-        """(success of this step, the next info); reward = success (sparse)."""
+        """(success of this step, the next info)."""
         return self.in_goal(pos, state.info["task"]).astype(jnp.float32), state.info
+
+    def _reward(self, state: State, pos: jax.Array, success: jax.Array) -> jax.Array:
+        """Sparse: zero outside the task's goals; inside, 1 ("flat") or 1 - d/radius ("cone")."""
+        if self.spec.reward == "flat":
+            return success
+        task = state.info["task"]
+        dist = jnp.linalg.norm(self.goals[task] - pos, axis=-1)
+        dist = jnp.where(self.goal_mask[task] > 0, dist, jnp.inf).min()
+        return jnp.maximum(0.0, 1.0 - dist / self.goal_radius)
 
 
 class PointMassSequence(PointMass):
