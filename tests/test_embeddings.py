@@ -47,7 +47,7 @@ def test_bernoulli_entropy_and_kl_closed_form_vs_monte_carlo():
 def test_relaxed_density_integrates_to_one_and_matches_samples():
     logit, tau = 0.7, 0.5
     p = RelaxedBernoulli(jnp.array([logit]), tau)
-    dens = lambda y: float(jnp.exp(p.log_prob(jnp.array([y]))))  # noqa: E731
+    dens = lambda y: float(jnp.exp(p.log_prob_unit(jnp.array([y]))))  # noqa: E731
     # integrate in logit space (the density has integrable singularities at 0 and 1)
     sig = lambda x: 1.0 / (1.0 + np.exp(-x))  # noqa: E731
     # logit(y) is Logistic(logit/τ, 1/τ): its mass on [-10, 10] in closed form
@@ -59,6 +59,25 @@ def test_relaxed_density_integrates_to_one_and_matches_samples():
     mass_below, _ = integrate.quad(dens, 0.0, 0.5, limit=200)
     np.testing.assert_allclose(jnp.mean(y < 0.5), mass_below, atol=0.005)
     np.testing.assert_allclose(mass_below, 1 - jax.nn.sigmoid(logit), atol=1e-3)
+
+
+def test_relaxed_log_prob_is_the_logit_space_density_and_bounded():
+    logits, tau = jnp.array([0.7, -2.0, 4.0]), 0.5
+    p = RelaxedBernoulli(logits, tau)
+    y = jax.vmap(p.sample)(jax.random.split(jax.random.PRNGKey(2), 1000))
+    # y-density = logit-space density x |dx/dy|, |dx/dy| = 1 / (y (1 - y))
+    np.testing.assert_allclose(p.log_prob_unit(y), p.log_prob(y) - jnp.sum(jnp.log(y) + jnp.log1p(-y), -1), rtol=1e-4, atol=1e-4)
+    # in logit space: a Logistic(l/τ, 1/τ) density per bit, mass 1 over the real line, never above log(τ/4)
+    sig = lambda x: 1.0 / (1.0 + np.exp(-x))  # noqa: E731
+    one = RelaxedBernoulli(jnp.array([0.7]), tau)
+    total, _ = integrate.quad(lambda x: float(jnp.exp(one.log_prob(jnp.array([sig(x)])))), -12.0, 12.0, limit=200)
+    np.testing.assert_allclose(total, sig((12.0 - 0.7 / tau) * tau) - sig((-12.0 - 0.7 / tau) * tau), rtol=1e-4)
+    assert total > 0.99
+    assert float(jnp.max(p.log_prob(y))) <= 3 * np.log(tau / 4) + 1e-5
+    # a collapsing embedding does not earn an unbounded log-density (the y-space one grows as -log(1-y))
+    sharp = RelaxedBernoulli(jnp.full((3,), 4.0), tau)  # near-certain bits: y within ~1e-3 of 1
+    y_sharp = sharp.sample(jax.random.PRNGKey(3))
+    assert float(sharp.log_prob(y_sharp)) <= 3 * np.log(tau / 4) + 1e-5 < float(sharp.log_prob_unit(y_sharp))
 
 
 def test_concrete_samples_in_unit_interval_and_sharpen_with_lower_temperature():

@@ -40,7 +40,8 @@ def trajectories(results: dict, name: str, npz: Path, out: Path, tag: str) -> Pa
         ax.set_aspect("equal")
         ax.set_xticks([])
         ax.set_yticks([])
-        ax.set_title(f"α2={p['alpha2']} seed {p['seed']}\n{p['n_goals_reached']} goal(s)", fontsize=8)
+        a3 = f" α3={p['alpha3']}" if "alpha3" in p else ""
+        ax.set_title(f"α2={p['alpha2']}{a3} seed {p['seed']}\n{p['n_goals_reached']} goal(s)", fontsize=8)
     fig.suptitle(f"{name}: 100 embedding samples per task,\nmean actions ({tag})", fontsize=9)
     fig.tight_layout()
     path = out / f"{name}-{tag}.png"
@@ -50,11 +51,13 @@ def trajectories(results: dict, name: str, npz: Path, out: Path, tag: str) -> Pa
 
 
 def table(results: dict) -> str:
-    rows = ["| experiment | α2 | seed | success per task | goals reached | inference error |", "| --- | --- | --- | --- | --- | --- |"]
+    rows = ["| experiment | α2 | α3 | seed | success per task | goals reached | inference error |",
+            "| --- | --- | --- | --- | --- | --- | --- |"]
     for name, exp in results["experiments"].items():
         for p in exp["points"]:
             succ = " / ".join(f"{s:.2f}" for s in p["success"])
-            rows.append(f"| {name} | {p['alpha2']} | {p['seed']} | {succ} | {p['n_goals_reached']} | {p['inference_error_mean']:.3f} |")
+            rows.append(f"| {name} | {p['alpha2']} | {p.get('alpha3', '—')} | {p['seed']} | {succ} | {p['n_goals_reached']} "
+                        f"| {p['inference_error_mean']:.3f} |")
     return "\n".join(rows)
 
 

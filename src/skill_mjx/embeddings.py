@@ -11,7 +11,9 @@ Two classes share one small interface (``sample``, ``log_prob``,
   Concrete (binary Gumbel-softmax) relaxation (Maddison et al. 2017), params
   = logits (dim). Samples y = sigmoid((l + L)/τ), L ~ Logistic(0, 1), lie in
   (0, 1) and are reparameterised. ``log_prob`` is the density of the relaxed
-  sample (used in acting, trace weights and the inference loss);
+  sample in logit space (used in acting, trace weights, the inference loss
+  and reward; bounded above, see its docstring), ``log_prob_unit`` the
+  density on (0, 1);
   ``entropy`` and ``kl`` are the closed forms of the underlying Bernoulli
   (DESIGN "The method").
 """
@@ -82,14 +84,26 @@ class RelaxedBernoulli:
         return jnp.clip(jax.nn.sigmoid((self.logits + noise) / self.temperature), _EPS, 1.0 - _EPS)
 
     def log_prob(self, y: jax.Array) -> jax.Array:
-        """Log density of a relaxed sample y ∈ (0,1)^d (BinConcrete, Maddison et al. Eq. 21)."""
+        """Log density of a relaxed sample y ∈ (0,1)^d, taken in logit space: the density of
+        x = logit(y) ~ Logistic(l/τ, 1/τ) (Maddison et al. 2017, App. C), bounded above by d·log(τ/4).
+
+        This is what enters the inference reward α2·log q(z|a,s^H), the behaviour log-prob and
+        the trace ratio p/b. The density in y-space (`log_prob_unit`) differs from it by
+        -Σ log y(1-y), a term of z alone that grows without bound as y nears 0 or 1: as a reward it
+        pays for pushing the embedding's bits to certainty (it made p(z|t) collapse to one skill
+        on the point mass). It cancels in density ratios and has no gradient in q's parameters.
+        """
         y = jnp.clip(y, _EPS, 1.0 - _EPS)
         x = jnp.log(y) - jnp.log1p(-y)  # logit(y)
         u = self.temperature * x - self.logits
-        log_px = jnp.log(self.temperature) - u - 2.0 * jax.nn.softplus(-u)
+        return jnp.sum(jnp.log(self.temperature) - u - 2.0 * jax.nn.softplus(-u), axis=-1)
+
+    def log_prob_unit(self, y: jax.Array) -> jax.Array:
+        """Log density of y itself on (0,1)^d (BinConcrete, Maddison et al. Eq. 21)."""
+        y = jnp.clip(y, _EPS, 1.0 - _EPS)
+        x = jnp.log(y) - jnp.log1p(-y)
         # change of variables y = sigmoid(x): log|dx/dy| = -log y - log(1-y)
-        log_py = log_px + jax.nn.softplus(-x) + jax.nn.softplus(x)
-        return jnp.sum(log_py, axis=-1)
+        return self.log_prob(y) + jnp.sum(jax.nn.softplus(-x) + jax.nn.softplus(x), axis=-1)
 
     def entropy(self) -> jax.Array:
         return self._bernoulli.entropy()
