@@ -10,12 +10,14 @@ RESUME ?=
 RUN    ?=
 CKPT   ?=
 METHOD ?= ours
+DEVICES ?=
+DEVICES_ARG = $(if $(DEVICES),devices=$(if $(filter all,$(DEVICES)),0,$(DEVICES)))
 EXP    ?= experiments/sweep-pointmass-alpha.yaml
 
 .PHONY: help install test pretrain transfer sweep video bench clean
 
 help:
-	@echo "make pretrain TASK=<task|family> [CONFIG=file] [ARGS='key=value ...']"
+	@echo "make pretrain TASK=<task|family> [CONFIG=file] [DEVICES=all|N] [ARGS='key=value ...']"
 	@echo "make transfer TASK=<family> CKPT=<run dir> [METHOD=ours|scratch|taskid|noinference]"
 	@echo "make sweep EXP=experiments/<sweep>.yaml"
 	@echo "make test            CPU test suite"
@@ -36,7 +38,7 @@ test: $(STAMP)
 	$(PY) -m pytest tests $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
 
 pretrain: $(STAMP)
-	$(PY) -m skill_mjx pretrain --task $(TASK) $(if $(CONFIG),--config $(CONFIG)) $(if $(RESUME),--resume) $(if $(RUN),--run $(RUN)) $(ARGS)
+	$(PY) -m skill_mjx pretrain --task $(TASK) $(if $(CONFIG),--config $(CONFIG)) $(if $(RESUME),--resume) $(if $(RUN),--run $(RUN)) $(DEVICES_ARG) $(ARGS)
 
 transfer: $(STAMP)
 	$(PY) -m skill_mjx transfer --task $(TASK) --method $(METHOD) $(if $(CKPT),--ckpt $(CKPT)) $(if $(CONFIG),--config $(CONFIG)) $(ARGS)

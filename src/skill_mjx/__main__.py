@@ -1,5 +1,16 @@
+import os
 import sys
 
 from skill_mjx.cli import main
 
-sys.exit(main())
+rc = main()
+train = sys.modules.get("skill_mjx.train")  # the module (imported by any command that trains)
+
+if train is not None and train.abandoned_writes():
+    # After a failed save (a full disk), orbax's abandoned background writes call back into an
+    # event loop that interpreter shutdown has closed, and tensorstore prints each failure past
+    # every Python hook. The error line is out and the metrics files are closed: skip the shutdown.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
+sys.exit(rc)

@@ -36,6 +36,7 @@ class Config:
     z_period: int = 0  # steps z is held; 0 = the whole episode
     # acting
     num_envs: int = 16
+    devices: int = 1  # data-parallel shards, one per device (skill_mjx.parallel); 0 = all local devices
     episode_length: int = 0  # 0 = the task's own
     # replay and learning (Table 1: buffer 1e5, minibatch 32, γ 0.99, Adam 1e-4)
     replay_capacity: int = 100_000
@@ -95,7 +96,7 @@ _POSITIVE = (
     "total_env_steps", "latent_dim", "temperature", "num_envs", "replay_capacity", "batch_size", "seq_len",
     "updates_per_iter", "chunk_iters", "target_period", "eval_episodes", "eval_samples", "checkpoint_keep", "lr_policy", "lr_q", "lr_inference",
 )
-_NON_NEGATIVE = ("checkpoint_every", "eval_every", "z_period", "episode_length", "history", "learning_starts", "alpha1", "alpha2", "alpha3", "max_grad_norm", "seed")
+_NON_NEGATIVE = ("devices", "checkpoint_every", "eval_every", "z_period", "episode_length", "history", "learning_starts", "alpha1", "alpha2", "alpha3", "max_grad_norm", "seed")
 
 
 _INT_LIMIT = 2**31  # ints end up as int32 on the device (and seed in PRNGKey)

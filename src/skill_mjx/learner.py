@@ -105,9 +105,12 @@ class Learner:
         return self.config.chunk_iters * self.config.num_envs
 
 
-def make_train_step(config: Config, env, donate: bool = True) -> Learner:
+def make_train_step(config: Config, env, donate: bool = True, axis_name: str | None = None) -> Learner:
     """Build the learner for `config` on `env` (an unwrapped registered task).
 
+    axis_name: the learner is one shard of a data-parallel run (`skill_mjx.parallel`): `config`
+    holds one shard's envs, replay and batch; gradients, losses and the observation statistics
+    are averaged over the named axis (vmap or shard_map), so every shard keeps the same params.
     Raises `ConfigError` naming the value when sizes are inconsistent.
     """
     episode_length = config.episode_length or env.episode_length
@@ -123,8 +126,11 @@ def make_train_step(config: Config, env, donate: bool = True) -> Learner:
     E, T, d = config.num_envs, env.num_tasks, nets.z_dim
     min_rows = max(replay.window, -(-config.learning_starts // E))
 
-    def init(key: jax.Array, hp: HParams) -> TrainState:
+    def init(key: jax.Array, hp: HParams, shard: jax.Array | None = None) -> TrainState:
+        """shard: this shard's index; its envs and RNG stream differ, its networks do not."""
         k_env, k_pi, k_q, k_inf, k_emb, key = jax.random.split(key, 6)
+        if shard is not None:
+            k_env, key = jax.random.fold_in(k_env, shard), jax.random.fold_in(key, shard)
         env_state = venv.reset(k_env)
         obs = jnp.zeros((env.obs_size,))
         act = jnp.zeros((env.action_size,))
@@ -160,6 +166,8 @@ def make_train_step(config: Config, env, donate: bool = True) -> Learner:
         (total, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(
             ts.params, ts.target_q, ts.norm, win, ts.hparams, k_loss
         )
+        if axis_name is not None:  # data parallel: the mean over shards (equal batch sizes)
+            total, metrics, grads = jax.lax.pmean((total, metrics, grads), axis_name)
         hp, p, o = ts.hparams, ts.params, ts.opt_state
         actor_p = {"policy": p.policy, "embedding": p.embedding}
         u_a, o_a = opt(learning_rate=hp.lr_policy).update({"policy": grads.policy, "embedding": grads.embedding}, o["actor"], actor_p)
@@ -192,7 +200,7 @@ def make_train_step(config: Config, env, donate: bool = True) -> Learner:
     def act(ts: TrainState, key: jax.Array) -> tuple[TrainState, dict]:
         k_z, k_a = jax.random.split(key)
         s = ts.env_state
-        norm = ts.norm.update(s.obs) if config.normalize_obs else ts.norm
+        norm = ts.norm.update(s.obs, axis_name) if config.normalize_obs else ts.norm  # every shard's obs
         task = s.info["task"]  # [E]
         need = ts.actor.z_left <= 0
         emb = nets.embed(ts.params.embedding, task)
@@ -246,6 +254,8 @@ def make_train_step(config: Config, env, donate: bool = True) -> Learner:
         out = {k: jnp.sum(v * ready) / n_ready for k, v in learn_m.items()}
         out.update({k: jnp.sum(v, 0) for k, v in act_m.items()})
         out["learner/ready_frac"] = jnp.mean(ready)
+        if axis_name is not None:  # counts add up over shards, learner metrics are already means
+            out = {k: jax.lax.psum(v, axis_name) if k in act_m else v for k, v in out.items()}
         tasks = jnp.arange(T)
         dists = nets.embed(ts.params.embedding, tasks)
         out["embedding/entropy"] = dists.entropy()  # [T]

@@ -125,10 +125,17 @@ class RunningStats:
     def create(cls, size: int) -> "RunningStats":
         return cls(jnp.zeros(size), jnp.ones(size), jnp.zeros(()))
 
-    def update(self, x: jax.Array) -> "RunningStats":
-        """Merge a batch x [n, size] (Chan et al. parallel variance)."""
+    def update(self, x: jax.Array, axis_name=None) -> "RunningStats":
+        """Merge a batch x [n, size] (Chan et al. parallel variance).
+
+        axis_name: x is one shard's part of the batch (equal parts); the moments of the whole
+        batch are averaged over the named axes, so every shard merges the same statistics."""
         n = x.shape[0]
         b_mean, b_var = jnp.mean(x, 0), jnp.var(x, 0)
+        if axis_name is not None:
+            b_mean, b_sq = jax.lax.pmean((b_mean, jnp.mean(x * x, 0)), axis_name)
+            b_var = jnp.maximum(b_sq - b_mean * b_mean, 0.0)
+            n = n * jax.lax.psum(1, axis_name)
         total = self.count + n
         delta = b_mean - self.mean
         mean = self.mean + delta * n / total

@@ -71,6 +71,8 @@ def run_sweep(path: str | Path, write: bool = True, verbose: bool = True, run_di
         base = base.replace(run_dir=str(run_dir))
     if overrides:
         base = from_dict(overrides, base)
+    if base.devices != 1:
+        raise ConfigError(f"a sweep is one vmapped program on one device; remove devices={base.devices}")
     env = envs.make(base.task)
     learner = make_train_step(base, env)
     configs = [from_dict(p, base) for p in points]

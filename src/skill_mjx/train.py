@@ -30,6 +30,7 @@ from skill_mjx.config import Config, ConfigError, from_dict, read_file
 from skill_mjx.evaluation import make_evaluator
 from skill_mjx.learner import Learner, TrainState, hparams_from, make_train_step
 from skill_mjx.metrics import MetricsWriter, Progress, to_python
+from skill_mjx.parallel import unshard
 
 
 @dataclasses.dataclass
@@ -46,11 +47,21 @@ class CheckpointSaveError(checkpoint.CheckpointError):
     """A checkpoint could not be written (e.g. the disk is full); training stopped, older checkpoints are intact."""
 
 
+_ABANDONED_WRITES = False  # a save failed: orbax's abandoned writes may still call back (see below)
+
+
+def abandoned_writes() -> bool:
+    """Whether a checkpoint save failed in this process (`python -m skill_mjx` then exits hard)."""
+    return _ABANDONED_WRITES
+
+
 def _quiet_abandoned_writes() -> None:
     """After a failed save, orbax/tensorstore finish its other parallel writes in the background: asyncio
     logs their errors as "never retrieved", absl logs orbax's, and callbacks reaching the closed event
     loop raise "Event loop is closed" (as unraisable, or in orbax's writer threads). `CheckpointSaveError`
     reports the failure once; these echoes of it are silenced for the rest of the process."""
+    global _ABANDONED_WRITES
+    _ABANDONED_WRITES = True
     for name in ("asyncio", "absl"):
         logging.getLogger(name).setLevel(logging.CRITICAL)
 
@@ -114,6 +125,25 @@ def read_run_config(run_dir: str | Path) -> Config:
     return from_dict(read_file(path))  # data only; a garbled file is a ConfigError
 
 
+def build_learner(config: Config, env, donate: bool = True, devices=None):
+    """(config with ``devices`` resolved, learner): one device, or `skill_mjx.parallel` over
+    ``config.devices`` devices (0 = all local ones; `devices` picks them explicitly)."""
+    if config.devices == 1 and devices is None:
+        return config, make_train_step(config, env, donate=donate)
+    from skill_mjx.parallel import make_sharded_train_step
+
+    local = jax.devices()
+    want = config.devices or len(local)
+    if devices is None:
+        if want > len(local):
+            raise ConfigError(f"devices={want} but only {len(local)} {local[0].platform} device(s) are visible")
+        devices = local[:want]
+    config = config.replace(devices=want)
+    if want == 1:
+        return config, make_train_step(config, env, donate=donate)
+    return config, make_sharded_train_step(config, env, shards=want, devices=devices, donate=donate)
+
+
 def restore_run(run_dir: str | Path, step: int | None = None, env=None, donate: bool = True):
     """A run folder's learner and restored state: (learner, state, config, env).
 
@@ -121,12 +151,16 @@ def restore_run(run_dir: str | Path, step: int | None = None, env=None, donate: 
     (transfer, plots and the API go through it). env: the env the run trained
     on when it is not the registered ``config.task`` (a transfer run's skill
     env); donate=False keeps the returned state usable after a learner step.
+    A data-parallel run is restored on this process's first device (its
+    shards vmapped) and returned as shard 0's state and learner.
     """
     cfg = read_run_config(run_dir)
     env = envs.make(cfg.task) if env is None else env
-    learner = make_train_step(cfg, env, donate=donate)
+    _, learner = build_learner(cfg, env, donate=donate, devices=jax.devices()[:1] if cfg.devices > 1 else None)
     target = jax.eval_shape(lambda: learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))
     state, _ = checkpoint.restore(run_dir, target, cfg, step=step)
+    if cfg.devices > 1:
+        return learner.learner, unshard(state), cfg, env
     return learner, state, cfg, env
 
 
@@ -187,7 +221,8 @@ def train(
     Everything that can fail on bad input fails before a run folder is created.
     """
     env = env if env is not None else envs.make(config.task)
-    learner = make_train_step(config, env)
+    config, learner = build_learner(config, env)
+    one = unshard if config.devices > 1 else (lambda x: x)  # noqa: E731  (params are the same on every shard)
     episode_length = config.episode_length or env.episode_length
     evaluate = jax.jit(make_evaluator(learner.nets, env, episode_length, config.eval_episodes, config.eval_samples))
     state = learner.init(jax.random.PRNGKey(config.seed), hparams_from(config))
@@ -251,7 +286,7 @@ def train(
             steps = (c + 1) * per_chunk
             record = to_python({
                 "env_steps": steps,
-                "updates": int(state.updates),
+                "updates": int(np.asarray(state.updates).reshape(-1)[0]),
                 "chunk_seconds": dt,
                 "env_steps_per_s": per_chunk / dt,
                 "return": _per_task(m["return_sum"], m["episodes"]),
@@ -262,7 +297,7 @@ def train(
             if writer:
                 writer.write(record)
             if (c + 1) % eval_period == 0 or c + 1 == n_chunks:
-                ev = jax.device_get(evaluate(state.params, state.norm, eval_key))
+                ev = jax.device_get(evaluate(one(state.params), one(state.norm), eval_key))
                 ev_record = to_python({"env_steps": steps, "success": ev["success"], "return": ev["return"]})
                 evals.append(ev_record)
                 if eval_writer:

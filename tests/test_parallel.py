@@ -1,0 +1,88 @@
+"""Data parallel over devices (skill_mjx.parallel): 4 shards on 1 device == 4 shards on 4 devices.
+
+The comparison runs in a subprocess with XLA_FLAGS=--xla_force_host_platform_device_count=4 (the
+flag must be set before JAX starts): both runs there, shards on one device by vmap, on four by
+shard_map over a ("shard",) mesh.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from skill_mjx.config import Config, ConfigError
+from skill_mjx.parallel import shard_config
+
+SCRIPT = textwrap.dedent("""
+    import json
+    import jax, numpy as np
+    from skill_mjx import envs
+    from skill_mjx.config import Config, from_dict, parse_overrides
+    from skill_mjx.learner import hparams_from
+    from skill_mjx.parallel import make_sharded_train_step
+    tiny = ["num_envs=8", "batch_size=8", "seq_len=4", "history=2", "chunk_iters=12", "learning_starts=16",
+            "replay_capacity=800", "policy_hidden=[16,16]", "q_hidden=[16,16]", "inference_hidden=[16,16]",
+            "episode_length=10"]
+    cfg = from_dict(parse_overrides(tiny), Config(task="pointmass-leftright"))
+    env = envs.make(cfg.task)
+    runs = {}
+    for d in (1, 4):
+        sl = make_sharded_train_step(cfg, env, shards=4, devices=jax.devices()[:d], donate=False)
+        st = sl.init(jax.random.PRNGKey(0), hparams_from(cfg))
+        for _ in range(2):
+            st, m = sl.step(st)
+        runs[d] = (st, m, [np.asarray(x) for x in jax.tree.leaves((st.params, st.target_q, st.opt_state, st.norm))])
+    (s1, m1, l1), (s4, m4, l4) = runs[1], runs[4]
+    # the same through train() (devices=0: all of them), then restore_run on one device
+    import sys
+    from skill_mjx.parallel import unshard
+    from skill_mjx.train import restore_run, train
+    res = train(cfg.replace(devices=0, total_env_steps=192, eval_every=0, eval_episodes=1, eval_samples=1,
+                            run_dir=sys.argv[1], run_name="dp"), verbose=False)
+    _, restored, rcfg, _ = restore_run(res.run_dir)
+    same = all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(unshard(res.state.params)),
+                                                    jax.tree.leaves(restored.params)))
+    print(json.dumps({
+        "train_devices": rcfg.devices, "restored_same": same, "chunks": len(res.history),
+        "train_updates": res.history[-1]["updates"], "evals": len(res.evals),
+        "devices": len(jax.devices()),
+        "placed_on": len(s4.params.q["params"]["MLP_0"]["Dense_0"]["kernel"].sharding.device_set),
+        "updates": np.asarray(s4.updates).tolist(),
+        "max_diff": max(float(np.abs(a - b).max()) for a, b in zip(l1, l4)),
+        "max_shard_spread": max(float(np.abs(x - x[:1]).max()) for x in l4),
+        "env_obs_differ": bool(np.abs(np.asarray(s4.env_state.obs)[0] - np.asarray(s4.env_state.obs)[1]).max() > 0),
+        "episodes": np.asarray(m4["episodes"]).tolist(), "episodes_1dev": np.asarray(m1["episodes"]).tolist(),
+        "critic": float(m4["loss/critic"]), "critic_1dev": float(m1["loss/critic"]),
+    }))
+""")
+
+
+def test_four_devices_match_one_device_with_the_same_total_batch(tmp_path):
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    res = subprocess.run([sys.executable, "-c", SCRIPT, str(tmp_path)], capture_output=True, text=True, env=env,
+                         timeout=900)
+    assert res.returncode == 0, res.stderr[-3000:]
+    r = json.loads(res.stdout.strip().splitlines()[-1])
+    assert r["devices"] == 4 and r["placed_on"] == 4  # the 4-device run really is spread over 4 devices
+    assert min(r["updates"]) > 0 and len(set(r["updates"])) == 1  # it learned, every shard the same count
+    assert r["max_shard_spread"] == 0.0  # params, targets, optimizer, obs statistics identical on all shards
+    assert r["max_diff"] < 1e-5, r  # 1 device (vmap) vs 4 devices (shard_map): float tolerance
+    assert r["env_obs_differ"]  # shards run their own envs
+    # the 2nd chunk (steps 13-24 of 10-step episodes) ends one episode in each of the 8 envs: counts
+    # are summed over the shards
+    assert sum(r["episodes"]) == sum(r["episodes_1dev"]) == 8
+    assert abs(r["critic"] - r["critic_1dev"]) < 1e-5
+    # train(devices=0) used all 4, wrote the resolved count, and its checkpoint restores on one device
+    assert r["train_devices"] == 4 and r["chunks"] == 2 and r["train_updates"] > 0 and r["evals"] == 1
+    assert r["restored_same"]
+
+
+def test_shard_config_divides_and_names_what_does_not():
+    cfg = Config(task="pointmass-4goal", num_envs=16, batch_size=32, replay_capacity=4000, learning_starts=1000)
+    s = shard_config(cfg, 4)
+    assert (s.num_envs, s.batch_size, s.replay_capacity, s.learning_starts) == (4, 8, 1000, 250)
+    with pytest.raises(ConfigError, match="batch_size=32 is not divisible by the 3 shards"):
+        shard_config(cfg.replace(num_envs=12), 3)
