@@ -28,33 +28,33 @@ SCRIPT = textwrap.dedent("""
             "episode_length=10"]
     cfg = from_dict(parse_overrides(tiny), Config(task="pointmass-leftright"))
     env = envs.make(cfg.task)
-    runs = {}
-    for d in (1, 4):
-        sl = make_sharded_train_step(cfg, env, shards=4, devices=jax.devices()[:d], donate=False)
-        st = sl.init(jax.random.PRNGKey(0), hparams_from(cfg))
-        for _ in range(2):
-            st, m = sl.step(st)
-        runs[d] = (st, m, [np.asarray(x) for x in jax.tree.leaves((st.params, st.target_q, st.opt_state, st.norm))])
-    (s1, m1, l1), (s4, m4, l4) = runs[1], runs[4]
-    # the same through train() (devices=0: all of them), then restore_run on one device
+    # 4 shards on one device (vmap) ...
+    sl = make_sharded_train_step(cfg, env, shards=4, devices=jax.devices()[:1], donate=False)
+    s1 = sl.init(jax.random.PRNGKey(0), hparams_from(cfg))
+    for _ in range(2):
+        s1, m1 = sl.step(s1)
+    # ... and on 4 devices (shard_map), through train() (devices=0: all of them), then restore_run
     import sys
     from skill_mjx.parallel import unshard
     from skill_mjx.train import restore_run, train
     res = train(cfg.replace(devices=0, total_env_steps=192, eval_every=0, eval_episodes=1, eval_samples=1,
                             run_dir=sys.argv[1], run_name="dp"), verbose=False)
+    s4, m4 = res.state, res.history[-1]
+    leaves = lambda s: [np.asarray(x) for x in jax.tree.leaves((s.params, s.target_q, s.opt_state, s.norm))]
+    l1, l4 = leaves(s1), leaves(s4)
     _, restored, rcfg, _ = restore_run(res.run_dir)
-    same = all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(unshard(res.state.params)),
+    same = all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(unshard(s4.params)),
                                                     jax.tree.leaves(restored.params)))
     print(json.dumps({
         "train_devices": rcfg.devices, "restored_same": same, "chunks": len(res.history),
-        "train_updates": res.history[-1]["updates"], "evals": len(res.evals),
+        "train_updates": m4["updates"], "evals": len(res.evals),
         "devices": len(jax.devices()),
         "placed_on": len(s4.params.q["params"]["MLP_0"]["Dense_0"]["kernel"].sharding.device_set),
         "updates": np.asarray(s4.updates).tolist(),
         "max_diff": max(float(np.abs(a - b).max()) for a, b in zip(l1, l4)),
         "max_shard_spread": max(float(np.abs(x - x[:1]).max()) for x in l4),
         "env_obs_differ": bool(np.abs(np.asarray(s4.env_state.obs)[0] - np.asarray(s4.env_state.obs)[1]).max() > 0),
-        "episodes": np.asarray(m4["episodes"]).tolist(), "episodes_1dev": np.asarray(m1["episodes"]).tolist(),
+        "episodes": float(np.sum(m4["episodes"])), "episodes_1dev": float(np.sum(m1["episodes"])),
         "critic": float(m4["loss/critic"]), "critic_1dev": float(m1["loss/critic"]),
     }))
 """)
@@ -73,7 +73,7 @@ def test_four_devices_match_one_device_with_the_same_total_batch(tmp_path):
     assert r["env_obs_differ"]  # shards run their own envs
     # the 2nd chunk (steps 13-24 of 10-step episodes) ends one episode in each of the 8 envs: counts
     # are summed over the shards
-    assert sum(r["episodes"]) == sum(r["episodes_1dev"]) == 8
+    assert r["episodes"] == r["episodes_1dev"] == 8
     assert abs(r["critic"] - r["critic_1dev"]) < 1e-5
     # train(devices=0) used all 4, wrote the resolved count, and its checkpoint restores on one device
     assert r["train_devices"] == 4 and r["chunks"] == 2 and r["train_updates"] > 0 and r["evals"] == 1

@@ -92,6 +92,8 @@ def test_transfer_keeps_frozen_policy_bit_identical(tmp_path, pretrained):
     cfg = _tiny(total_env_steps=1000, z_period=10, history=0, run_dir=str(tmp_path), run_name="transfer")
     result, skills = run_transfer(cfg, "pointmass", "ours", str(pretrained), verbose=False)
     assert result.history[-1]["updates"] > 0
+    info = json.loads((result.run_dir / "transfer.json").read_text())  # what load/plot/eval read back
+    assert info == {"family": "pointmass", "method": "ours", "ckpt": str(pretrained), "z_period": 10}
     for x, y in zip(before, _leaves(skills.policy)):
         np.testing.assert_array_equal(x, y)
     # the transfer state holds only the controller: no tensor of the frozen skills is trained
@@ -101,18 +103,16 @@ def test_transfer_keeps_frozen_policy_bit_identical(tmp_path, pretrained):
         np.testing.assert_array_equal(x, y)
 
 
-def test_transfer_cli_round_trip_and_method_checks(tmp_path, pretrained):
-    res = cli("transfer", "--task", "pointmass", "--method", "ours", "--ckpt", str(pretrained), *TINY,
-              "total_env_steps=1000", "history=0", f"run_dir={tmp_path}", "run_name=t")
-    assert res.returncode == 0, res.stderr
-    info = json.loads((tmp_path / "t" / "transfer.json").read_text())
-    assert info["method"] == "ours" and info["family"] == "pointmass" and info["ckpt"] == str(pretrained)
-    assert info["z_period"] == 10  # transfer-pointmass.yaml's controller period
+def test_transfer_cli_scratch_and_method_checks(tmp_path, pretrained):
+    """The CLI's transfer path (scratch: no checkpoint) and its method checks; `ours` through
+    run_transfer is test_transfer_keeps_frozen_policy_bit_identical, the same code below the CLI."""
     res = cli("transfer", "--task", "pointmass", "--method", "taskid", "--ckpt", str(pretrained))
     assert res.returncode == 2 and "needs skills pretrained with embedding=taskid" in res.stderr
     res = cli("transfer", "--task", "pointmass", "--method", "scratch", *TINY, "total_env_steps=500",
               f"run_dir={tmp_path}", "run_name=s")
     assert res.returncode == 0, res.stderr
+    info = json.loads((tmp_path / "s" / "transfer.json").read_text())
+    assert info == {"family": "pointmass", "method": "scratch", "ckpt": None, "z_period": 1}
 
 
 def test_sweep_one_point_per_axis(tmp_path):
