@@ -42,6 +42,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from skill_mjx import api  # noqa: E402
+from skill_mjx.plots import save_figure  # noqa: E402
 
 DEFAULT_THRESHOLD = 0.1  # nats of symmetrised KL below which two tasks use the same skill
 
@@ -180,11 +181,7 @@ def _paths(ax, paths, colours, labels=None) -> None:
 
 
 def _save(fig, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=100)
 
 
 def plot_trajectories(model, out: Path, tasks: np.ndarray, obs_s: np.ndarray, obs_g: np.ndarray, grid: int,

@@ -88,7 +88,6 @@ def make_sharded_train_step(config: Config, env, shards: int, devices=None, dona
     D = len(devices)
     if shards < 1 or shards % D:
         raise ConfigError(f"shards={shards} must be a positive multiple of the {D} devices")
-    local = shards // D
     axes = (AXIS, LOCAL)
     learner = make_train_step(shard_config(config, shards), env, donate=False, axis_name=axes)
     chunk = learner.step  # jitted, not donating: nested inside the vmap / shard_map below

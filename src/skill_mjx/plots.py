@@ -216,10 +216,11 @@ def _styles(tasks: np.ndarray, names) -> list[tuple]:
     return [(_colour(int(t)), names[int(t)] if i == 0 or tasks[i - 1] != t else None) for i, t in enumerate(tasks)]
 
 
-def _save(fig, path: Path) -> Path:
+def save_figure(fig, path: Path, dpi: int = 110) -> Path:
+    """Lay out, write (making the folder) and close `fig`."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
 
@@ -251,7 +252,7 @@ def plot_curves(run_dir, out: Path, task_names=None) -> Path | None:
             ax.text(0.5, 0.5, "no data", ha="center", va="center", transform=ax.transAxes)
     axes[0].legend(fontsize=8)
     fig.suptitle(f"learning curves — {Path(run_dir).name}")
-    return _save(fig, out / "curves.png")
+    return save_figure(fig, out / "curves.png")
 
 
 def plot_methods(run_dirs, out: Path) -> Path | None:
@@ -285,7 +286,7 @@ def plot_methods(run_dirs, out: Path) -> Path | None:
         note("no curves in the given runs, no method comparison")
         return None
     axes[0].legend(fontsize=8)
-    return _save(fig, out / "methods.png")
+    return save_figure(fig, out / "methods.png")
 
 
 def plot_kl(records, out: Path, task_names, ref: int = 0) -> Path | None:
@@ -313,7 +314,7 @@ def plot_kl(records, out: Path, task_names, ref: int = 0) -> Path | None:
            title=f"final KL(p(z|row) ‖ p(z|column)), {int(steps[-1]):,} steps", xlabel="t_j", ylabel="t_i")
     hm.title.set_fontsize(9)
     fig.colorbar(im, ax=hm, fraction=0.046)
-    return _save(fig, out / "kl.png")
+    return save_figure(fig, out / "kl.png")
 
 
 def plot_trajectories(env, data: dict, out: Path, title: str) -> Path | None:
@@ -342,7 +343,7 @@ def plot_trajectories(env, data: dict, out: Path, title: str) -> Path | None:
     ax.set_aspect("equal", adjustable="datalim")
     ax.title.set_fontsize(9)
     ax.legend(fontsize=8, loc="best")
-    return _save(fig, out / "trajectories.png")
+    return save_figure(fig, out / "trajectories.png")
 
 
 def plot_inference_error(errors: np.ndarray, tasks: np.ndarray, names, out: Path, title: str) -> Path:
@@ -354,7 +355,7 @@ def plot_inference_error(errors: np.ndarray, tasks: np.ndarray, names, out: Path
            ylabel="mean |E q(z|a, s^H) − z| over z dims", ylim=(0, None))
     ax.title.set_fontsize(9)
     ax.legend(fontsize=8)
-    return _save(fig, out / "inference_error.png")
+    return save_figure(fig, out / "inference_error.png")
 
 
 # ------------------------------------------------------------------ entry points

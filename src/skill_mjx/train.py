@@ -48,6 +48,7 @@ class CheckpointSaveError(checkpoint.CheckpointError):
 
 
 _ABANDONED_WRITES = False  # a save failed: orbax's abandoned writes may still call back (see below)
+OWNS_STDERR = False  # set by `python -m skill_mjx`: the process may silence native writes to fd 2
 
 
 def abandoned_writes() -> bool:
@@ -61,6 +62,15 @@ def _quiet_abandoned_writes() -> None:
     loop raise "Event loop is closed" (as unraisable, or in orbax's writer threads). `CheckpointSaveError`
     reports the failure once; these echoes of it are silenced for the rest of the process."""
     global _ABANDONED_WRITES
+    if OWNS_STDERR and not _ABANDONED_WRITES:
+        # tensorstore prints the failed callbacks from its own threads straight to fd 2, past every
+        # Python hook: fd 2 goes to /dev/null, Python's sys.stderr keeps the terminal (a dup of it).
+        sys.stderr.flush()
+        keep = os.dup(2)
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, 2)
+        os.close(null)
+        sys.stderr = os.fdopen(keep, "w", buffering=1)
     _ABANDONED_WRITES = True
     for name in ("asyncio", "absl"):
         logging.getLogger(name).setLevel(logging.CRITICAL)
@@ -68,30 +78,20 @@ def _quiet_abandoned_writes() -> None:
     def closed_loop(exc) -> bool:
         return isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"
 
-    hook = sys.unraisablehook
-    if not getattr(hook, "skill_mjx_quiet", False):
-        def quiet(unraisable):
-            if not closed_loop(unraisable.exc_value):
-                hook(unraisable)
+    # unraisable errors, orbax's writer threads, and a C callback's error printed through PyErr_Print
+    for owner, name, exc_of in ((sys, "unraisablehook", lambda a: a[0].exc_value),
+                                (threading, "excepthook", lambda a: a[0].exc_value),
+                                (sys, "excepthook", lambda a: a[1])):
+        hook = getattr(owner, name)
+        if getattr(hook, "skill_mjx_quiet", False):
+            continue
+
+        def quiet(*args, hook=hook, exc_of=exc_of):
+            if not closed_loop(exc_of(args)):
+                hook(*args)
 
         quiet.skill_mjx_quiet = True
-        sys.unraisablehook = quiet
-    thread_hook = threading.excepthook
-    if not getattr(thread_hook, "skill_mjx_quiet", False):
-        def quiet_thread(args):
-            if not closed_loop(args.exc_value):
-                thread_hook(args)
-
-        quiet_thread.skill_mjx_quiet = True
-        threading.excepthook = quiet_thread
-    except_hook = sys.excepthook  # a C callback's error printed through PyErr_Print
-    if not getattr(except_hook, "skill_mjx_quiet", False):
-        def quiet_except(exc_type, exc, tb):
-            if not closed_loop(exc):
-                except_hook(exc_type, exc, tb)
-
-        quiet_except.skill_mjx_quiet = True
-        sys.excepthook = quiet_except
+        setattr(owner, name, quiet)
 
 
 def _per_task(sums, counts):
@@ -139,7 +139,7 @@ def build_learner(config: Config, env, donate: bool = True, devices=None):
             raise ConfigError(f"devices={want} but only {len(local)} {local[0].platform} device(s) are visible")
         devices = local[:want]
     config = config.replace(devices=want)
-    if want == 1:
+    if want == 1:  # devices=0 on a one-device machine
         return config, make_train_step(config, env, donate=donate)
     return config, make_sharded_train_step(config, env, shards=want, devices=devices, donate=donate)
 
