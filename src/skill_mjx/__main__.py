@@ -1,8 +1,10 @@
 import os
 import sys
 
+import skill_mjx.train  # noqa: F401  (the module, for the flag below)
 from skill_mjx.cli import main
 
+sys.modules["skill_mjx.train"].OWNS_STDERR = True  # this process's stderr is ours (see train._quiet_abandoned_writes)
 rc = main()
 train = sys.modules.get("skill_mjx.train")  # the module (imported by any command that trains)
 
