@@ -93,3 +93,29 @@ def test_unknown_key_suggests_closest():
         from_dict({"alpah2": 0.1})
     with pytest.raises(ConfigError, match="must be an integer"):
         from_dict({"num_envs": "many"})
+
+
+@pytest.mark.parametrize("updates_per_iter", [1, 2])
+def test_mask_gate_matches_cond_gate(updates_per_iter):
+    """The default branch-free warm-up (updates computed, kept only once the replay is ready) gives
+    the run the lax.cond gate gives: same update count, same params to float tolerance, with the
+    first chunk straddling learning_starts (40 steps over 4 envs: iterations 0-8 warm up, 9-19 learn)."""
+    cfg = Config(**dict(TINY, updates_per_iter=updates_per_iter))
+    env = envs.make(cfg.task)
+    out = {}
+    for gate in ("cond", "mask"):
+        lrn = make_train_step(cfg, env, donate=False, gate=gate)
+        ts = lrn.init(jax.random.PRNGKey(3), hparams_from(cfg))
+        ms = []
+        for _ in range(2):
+            ts, m = lrn.step(ts)
+            ms.append(m)
+        out[gate] = (ts, ms)
+    (a, ma), (b, mb) = out["cond"], out["mask"]
+    assert int(a.updates) == int(b.updates) == updates_per_iter * (2 * cfg.chunk_iters - 9)
+    for x, y in zip(jax.tree.leaves((a.params, a.target_q)), jax.tree.leaves((b.params, b.target_q))):
+        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)
+    for k in ("loss/critic", "learner/ready_frac", "learner/skipped_updates"):
+        np.testing.assert_allclose(ma[0][k], mb[0][k], rtol=1e-4, atol=1e-6)
+    with pytest.raises(ValueError, match="gate"):
+        make_train_step(cfg, env, gate="maybe")

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import time
 from pathlib import Path
 
@@ -46,35 +47,54 @@ CPU = {"num_envs": 16, "batch_size": 32, "total_env_steps": 60000, "learning_sta
 QUICK = {"num_envs": 8, "batch_size": 16, "total_env_steps": 1600, "learning_starts": 200, "eval_every": 0, "eval_samples": 2}
 
 
+_ANALYSIS: dict = {}  # one compiled analysis per (task, network shapes): a sweep's points share it
+
+
+def _analysis_fn(nets, env):
+    """jit(policy, embedding, inference, norm, key) -> (success, final positions, trajectories, inference error)."""
+    T, H = nets.num_tasks, nets.history
+    tasks = jnp.repeat(jnp.arange(T), N_SAMPLES)
+    L = env.episode_length
+
+    def run(pol_p, emb_p, inf_p, norm, key):
+        z = jax.vmap(lambda k, t: nets.embed(emb_p, t).sample(k))(jax.random.split(key, T * N_SAMPLES), tasks)
+
+        def policy(obs, k):
+            mean, _ = nets.policy.apply(pol_p, norm.normalize(obs), z)
+            return jnp.tanh(mean)
+
+        _, succ, traj = rollout(env, policy, key, tasks, L)  # traj [T*S, L+1, obs]
+        # inference error along each trajectory (Fig. 5 top)
+        obs_n = norm.normalize(traj)
+        actions = jax.vmap(lambda o, zz: jnp.tanh(nets.policy.apply(pol_p, o, jnp.broadcast_to(zz, (L, zz.shape[0])))[0]))(obs_n[:, :L], z)
+        pad = jnp.concatenate([jnp.repeat(obs_n[:, :1], H, 1), obs_n[:, :L]], 1)  # H copies of s_0 before the episode
+        ep_step = jnp.concatenate([jnp.zeros((H,), jnp.int32), jnp.arange(L)])
+        seg = jax.vmap(lambda o: segments(o, jnp.broadcast_to(ep_step, (o.shape[0],)), H, L))(pad)  # [n, L, H+1, obs]
+        q = nets.infer(inf_p, seg, actions)
+        q_mean = q.mode() if hasattr(q, "logits") else q.mean
+        inf_err = jnp.mean(jnp.abs(q_mean - z[:, None]), -1)  # [n, L]
+        return succ, traj, inf_err
+
+    return tasks, jax.jit(run)
+
+
 def analyse_point(point_dir: Path, key):
     skills, cfg = load_skills(point_dir)
     env = envs.make(cfg.task)
     nets, T = skills.nets, skills.nets.num_tasks
-    tasks = jnp.repeat(jnp.arange(T), N_SAMPLES)
-    z = jax.vmap(lambda k, t: nets.embed(skills.embedding, t).sample(k))(jax.random.split(key, T * N_SAMPLES), tasks)
-
-    def policy(obs, k):
-        mean, _ = nets.policy.apply(skills.policy, skills.norm.normalize(obs), z)
-        return jnp.tanh(mean)
-
-    ret, succ, traj = jax.jit(lambda k: rollout(env, policy, k, tasks, env.episode_length))(key)
-    traj = np.asarray(traj)  # [T*S, L+1, obs]
+    sig = (cfg.task, cfg.embedding, cfg.latent_dim, cfg.temperature, cfg.history, cfg.policy_hidden,
+           cfg.inference_hidden, cfg.episode_length)
+    if sig not in _ANALYSIS:
+        _ANALYSIS[sig] = _analysis_fn(nets, env)
+    tasks, run = _ANALYSIS[sig]
+    succ, traj, inf_err = jax.device_get(run(skills.policy, skills.embedding, skills.inference, skills.norm, key))
+    traj, tasks = np.asarray(traj), np.asarray(tasks)
     final = traj[:, -1, :2]
     goals = np.asarray(env.goals).reshape(-1, 2)
     dists = np.linalg.norm(final[:, None] - goals[None], axis=-1)
     reached = np.where(dists.min(1) < env.goal_radius, dists.argmin(1), -1)  # goal index or -1
     per_task_goals = {int(t): sorted({int(g) for g in reached[tasks == t] if g >= 0}) for t in range(T)}
-    # inference error along each trajectory (Fig. 5 top)
-    obs_n = skills.norm.normalize(jnp.asarray(traj))
-    L = traj.shape[1] - 1
-    H = nets.history
-    actions = jax.vmap(lambda o, zz: jnp.tanh(nets.policy.apply(skills.policy, o, jnp.broadcast_to(zz, (L, zz.shape[0])))[0]))(obs_n[:, :L], z)
-    pad = jnp.concatenate([jnp.repeat(obs_n[:, :1], H, 1), obs_n[:, :L]], 1)  # H copies of s_0 before the episode
-    ep_step = jnp.concatenate([jnp.zeros((H,), jnp.int32), jnp.arange(L)])
-    seg = jax.vmap(lambda o: segments(o, jnp.broadcast_to(ep_step, (o.shape[0],)), H, L))(pad)  # [n, L, H+1, obs]
-    q = nets.infer(skills.inference, seg, actions)
-    q_mean = q.mode() if hasattr(q, "logits") else q.mean
-    inf_err = np.asarray(jnp.mean(jnp.abs(q_mean - z[:, None]), -1))  # [n, L]
+    inf_err = np.asarray(inf_err)
     metrics = read_jsonl(point_dir / "metrics.jsonl")
     kl = [r["embedding/kl"] for r in metrics]
     return {
@@ -84,12 +104,14 @@ def analyse_point(point_dir: Path, key):
         "alpha1": cfg.alpha1,
         "alpha2": cfg.alpha2,
         "alpha3": cfg.alpha3,
-        "success": [float(np.mean(np.asarray(succ)[np.asarray(tasks) == t])) for t in range(T)],
+        "success": [float(np.mean(np.asarray(succ)[tasks == t])) for t in range(T)],
         "goals_reached": per_task_goals,
         "n_goals_reached": len({g for gs in per_task_goals.values() for g in gs}),
         "final_kl": kl[-1],
         "kl_steps": [r["env_steps"] for r in metrics],
         "kl": kl,
+        "entropy": [r["embedding/entropy"] for r in metrics],
+        "train_success": [r.get("success") for r in metrics],
         "inference_error_mean": float(inf_err.mean()),
         "trajectory_spread": float(np.mean(np.std(traj[:, :, :2], axis=0))),
     }, {"traj": traj[:, :, :2].astype(np.float32), "tasks": np.asarray(tasks), "inf_err": inf_err.astype(np.float32)}
@@ -141,6 +163,11 @@ def main():
         points, arrays = [], {}
         for i, d in enumerate(sorted((run_dir / "points").iterdir(), key=lambda p: int(p.name))):
             res, arr = analyse_point(d, jax.random.PRNGKey(123))
+            keep = out / f"{name}{args.tag}-metrics"  # small per-point logs travel with the results
+            keep.mkdir(exist_ok=True)
+            for f in ("metrics.jsonl", "eval.jsonl", "point.json"):
+                if (d / f).exists():
+                    shutil.copy(d / f, keep / f"{i}-{f}")
             points.append(res)
             arrays.update({f"point{i}_{k}": v for k, v in arr.items()})
         entry = name + args.tag

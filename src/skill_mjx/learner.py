@@ -105,14 +105,20 @@ class Learner:
         return self.config.chunk_iters * self.config.num_envs
 
 
-def make_train_step(config: Config, env, donate: bool = True, axis_name: str | None = None) -> Learner:
+def make_train_step(config: Config, env, donate: bool = True, axis_name: str | None = None, gate: str = "mask") -> Learner:
     """Build the learner for `config` on `env` (an unwrapped registered task).
 
     axis_name: the learner is one shard of a data-parallel run (`skill_mjx.parallel`): `config`
     holds one shard's envs, replay and batch; gradients, losses and the observation statistics
     are averaged over the named axis (vmap or shard_map), so every shard keeps the same params.
+    gate: how an iteration skips learning until the replay holds enough rows: "mask" (default)
+    always computes the updates and keeps their result only when ready, so the compiled loop has
+    no data-dependent branch; "cond" branches with `lax.cond` (no wasted updates during warm-up).
+    Both give the same result; the choice is for speed (docs/benchmarks.md).
     Raises `ConfigError` naming the value when sizes are inconsistent.
     """
+    if gate not in ("mask", "cond"):
+        raise ValueError(f"gate must be 'mask' or 'cond', got {gate!r}")
     episode_length = config.episode_length or env.episode_length
     z_period = config.z_period or episode_length
     venv = VmapEnv(wrap(env, episode_length), config.num_envs)
@@ -160,7 +166,8 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
         )
 
     # ---------------------------------------------------------------- learning
-    def update(ts: TrainState, key: jax.Array) -> tuple[TrainState, dict]:
+    def update(ts: TrainState, key: jax.Array, ready=True) -> tuple[TrainState, dict]:
+        """One update; with ready False (warm-up under gate="mask") it changes nothing."""
         k_sample, k_loss = jax.random.split(key)
         win = replay.sample(ts.replay, k_sample)  # leaves [B, H+N+1, ...]
         (total, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(
@@ -180,20 +187,25 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
         )
         new_opt = {"actor": o_a, "q": o_q, "inference": o_i}
         # A non-finite loss or gradient skips the update (counted) instead of poisoning the run.
-        ok = jnp.isfinite(total) & _all_finite(grads)
+        finite = jnp.isfinite(total) & _all_finite(grads)
+        ok = finite & ready
         keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, old)  # noqa: E731
         new_params, new_opt = keep(new_params, p), keep(new_opt, o)
         updates = ts.updates + ok.astype(jnp.int32)
         if config.target_update == "polyak":
-            target = jax.tree.map(lambda t, q: t + hp.tau * (q - t), ts.target_q, new_params.q)
+            target = jax.tree.map(lambda t, q: jnp.where(ready, t + hp.tau * (q - t), t), ts.target_q, new_params.q)
         else:
             copy = ok & (updates % config.target_period == 0)
             target = jax.tree.map(lambda t, q: jnp.where(copy, q, t), ts.target_q, new_params.q)
-        metrics = dict(metrics, **{"learner/skipped_updates": 1.0 - ok.astype(jnp.float32)})
+        metrics = dict(metrics, **{"learner/skipped_updates": 1.0 - finite.astype(jnp.float32)})
         return ts.replace(params=new_params, opt_state=new_opt, target_q=target, updates=updates), metrics
 
-    def updates_block(ts: TrainState, key: jax.Array):
-        ts, metrics = jax.lax.scan(update, ts, jax.random.split(key, config.updates_per_iter))
+    def updates_block(ts: TrainState, key: jax.Array, ready=True):
+        keys = jax.random.split(key, config.updates_per_iter)
+        if config.updates_per_iter == 1:  # no loop of one trip
+            ts, metrics = update(ts, keys[0], ready)
+            return ts, metrics
+        ts, metrics = jax.lax.scan(lambda t, k: update(t, k, ready), ts, keys)
         return ts, jax.tree.map(jnp.mean, metrics)
 
     # ------------------------------------------------------------------ acting
@@ -239,8 +251,11 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
         key, k_act, k_upd = jax.random.split(ts.key, 3)
         ts, act_metrics = act(ts.replace(key=key), k_act)
         ready = replay.can_sample(ts.replay) & (ts.replay.count >= min_rows)
-        skip = lambda ts, k: (ts, jax.tree.map(jnp.zeros_like, template["learn"]))  # noqa: E731
-        ts, learn_metrics = jax.lax.cond(ready, updates_block, skip, ts, k_upd)
+        if gate == "mask":
+            ts, learn_metrics = updates_block(ts, k_upd, ready)
+        else:
+            skip = lambda ts, k: (ts, jax.tree.map(jnp.zeros_like, template["learn"]))  # noqa: E731
+            ts, learn_metrics = jax.lax.cond(ready, updates_block, skip, ts, k_upd)
         ts = ts.replace(iteration=ts.iteration + 1)
         return ts, (act_metrics, learn_metrics, ready.astype(jnp.float32))
 
@@ -251,7 +266,7 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
         template["learn"] = jax.eval_shape(updates_block, ts, ts.key)[1]
         ts, (act_m, learn_m, ready) = jax.lax.scan(iteration, ts, None, length=config.chunk_iters)
         n_ready = jnp.maximum(jnp.sum(ready), 1.0)
-        out = {k: jnp.sum(v * ready) / n_ready for k, v in learn_m.items()}
+        out = {k: jnp.sum(jnp.where(ready > 0, v, 0.0)) / n_ready for k, v in learn_m.items()}  # warm-up values unused
         out.update({k: jnp.sum(v, 0) for k, v in act_m.items()})
         out["learner/ready_frac"] = jnp.mean(ready)
         if axis_name is not None:  # counts add up over shards, learner metrics are already means

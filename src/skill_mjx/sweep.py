@@ -29,7 +29,7 @@ from skill_mjx.config import ConfigError, from_dict, read_file
 from skill_mjx.evaluation import make_evaluator
 from skill_mjx.learner import hparams_from, make_train_step
 from skill_mjx.metrics import MetricsWriter, to_python
-from skill_mjx.train import make_run_dir, write_run_config
+from skill_mjx.train import make_run_dir, per_task, write_run_config
 
 TRACED = ("alpha1", "alpha2", "alpha3", "lr_policy", "lr_q", "lr_inference", "tau", "seed")
 
@@ -108,8 +108,9 @@ def run_sweep(path: str | Path, write: bool = True, verbose: bool = True, run_di
         ev = jax.device_get(evaluate(states.params, states.norm, eval_key)) if do_eval else None
         for i in range(len(points)):
             mi = {k: v[i] for k, v in m.items()}
-            ret = [float(s / n) if n else None for s, n in zip(mi["return_sum"], mi["episodes"])]
-            record = to_python({"env_steps": steps, "env_steps_per_s": per_chunk * len(points) / dt, "return": ret,
+            record = to_python({"env_steps": steps, "env_steps_per_s": per_chunk * len(points) / dt,
+                                "return": per_task(mi["return_sum"], mi["episodes"]),
+                                "success": per_task(mi["success_sum"], mi["episodes"]),
                                 **{k: v for k, v in mi.items() if k not in ("return_sum", "success_sum")}})
             if writers:
                 writers[i][0].write(record)

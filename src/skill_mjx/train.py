@@ -94,7 +94,8 @@ def _quiet_abandoned_writes() -> None:
         setattr(owner, name, quiet)
 
 
-def _per_task(sums, counts):
+def per_task(sums, counts):
+    """Per-task means of chunk sums (None for a task without a finished episode)."""
     return [float(s / c) if c > 0 else None for s, c in zip(sums, counts)]
 
 
@@ -289,8 +290,8 @@ def train(
                 "updates": int(np.asarray(state.updates).reshape(-1)[0]),
                 "chunk_seconds": dt,
                 "env_steps_per_s": per_chunk / dt,
-                "return": _per_task(m["return_sum"], m["episodes"]),
-                "success": _per_task(m["success_sum"], m["episodes"]),
+                "return": per_task(m["return_sum"], m["episodes"]),
+                "success": per_task(m["success_sum"], m["episodes"]),
                 **{k: v for k, v in m.items() if k not in ("return_sum", "success_sum")},
             })
             history.append(record)
