@@ -19,6 +19,9 @@ number); the short table is printed last. Sections:
              its steady epochs, time to its first evaluation.
 * learner -- updates/s of our update alone (replay pre-filled, Table 1
              networks) at batch 256 x N=10, and sampled transitions/s at 4096 x 10.
+* ablation -- side by side in one process at the first env count: the learning gate
+             (`lax.cond` vs the default branch-free mask) at each RR, and the point-mass
+             scene's solver caps vs MuJoCo's defaults (wrapped env, random actions).
 * solve   -- wall time, compile included, until pointmass-4goal reaches eval
              success >= 0.9, ours vs Brax SAC.
 
@@ -31,7 +34,7 @@ the same command again runs only what is missing (``--fresh`` starts over).
 Usage (repo root)::
 
     python bench/bench.py [--quick] [--sizes 1024,4096,16384] [--families pointmass,railpush]
-                          [--sections train,raw,brax,learner,solve] [--rr 1,32] [--no-brax]
+                          [--sections learner,ablation,train,raw,brax,solve] [--rr 1,32] [--no-brax]
                           [--out DIR] [--budget-s 480] [--measure-s 8] [--fresh]
 """
 
@@ -219,7 +222,6 @@ def measure_raw(job: dict, out: Out, deadline: float) -> None:
     jax = _jax()
 
     from skill_mjx import envs
-    from skill_mjx.envs import VmapEnv, wrap
 
     task, E = job["task"], job["envs"]
     env = envs.make(task)
@@ -280,7 +282,18 @@ def measure_raw(job: dict, out: Out, deadline: float) -> None:
     del holder["s"]
 
     # wrapped: what the learner steps (episode limit, non-finite guard, auto-reset)
+    rec.update(wrapped_rate(env, E, L, C, job["measure_s"] / 3, deadline))
+    rec["peak_bytes"] = peak_bytes()
+    out.emit(rec)
+
+
+def wrapped_rate(env, E: int, L: int, C: int, measure_s: float, deadline: float) -> dict:
+    """env steps/s of the learner's env (`wrap` + vmap, random actions) in a donated scan of C steps."""
+    jax = _jax()
+    from skill_mjx.envs import VmapEnv, wrap
+
     venv = VmapEnv(wrap(env, L), E)
+    A = env.action_size
 
     def wrapped(s, k):
         k, k_run = jax.random.split(k)
@@ -292,21 +305,22 @@ def measure_raw(job: dict, out: Out, deadline: float) -> None:
         s, _ = jax.lax.scan(body, s, jax.random.split(k_run, C))
         return s, k
 
+    key = jax.random.PRNGKey(0)
     s = jax.jit(venv.reset)(key)
     t = time.perf_counter()
     wrapped_c = jax.jit(wrapped, donate_argnums=(0,)).lower(s, key).compile()
-    rec["wrapped_compile_s"] = time.perf_counter() - t
+    rec = {"wrapped_compile_s": time.perf_counter() - t}
+    holder = {}
     holder["s"], holder["k"] = wrapped_c(s, key)
     jax.block_until_ready(holder["s"].obs)
 
     def run_w():
         holder["s"], holder["k"] = wrapped_c(holder["s"], holder["k"])
 
-    calls, secs, _ = timed_runs(run_w, lambda: jax.block_until_ready(holder["s"].obs), job["measure_s"] / 3, deadline)
+    calls, secs, _ = timed_runs(run_w, lambda: jax.block_until_ready(holder["s"].obs), measure_s, deadline)
     rec["wrapped_env_steps_per_s"] = calls * C * E / secs
     rec["wrapped_measured_s"] = secs
-    rec["peak_bytes"] = peak_bytes()
-    out.emit(rec)
+    return rec
 
 
 # ----------------------------------------------------------------------------- train
@@ -317,13 +331,13 @@ def bench_config(task: str, E: int, B: int, U: int, C: int, **extra):
                   replay_capacity=replay_capacity(E), **extra)
 
 
-def run_learner(cfg, env, out: Out, rec: dict, measure_s: float, deadline: float) -> None:
+def run_learner(cfg, env, out: Out, rec: dict, measure_s: float, deadline: float, gate: str = "mask") -> None:
     """Build, AOT-compile and time `Learner.step` (one chunk) for `cfg` on `env`; fills `rec`."""
     jax = _jax()
     from skill_mjx.learner import hparams_from, make_train_step
 
     t_build = time.perf_counter()
-    learner = make_train_step(cfg, env)
+    learner = make_train_step(cfg, env, gate=gate)
     ts = learner.init(jax.random.PRNGKey(cfg.seed), hparams_from(cfg))
     jax.block_until_ready(ts)
     rec["init_s"] = time.perf_counter() - t_build
@@ -404,6 +418,54 @@ def measure_ours(job: dict, out: Out, deadline: float) -> None:
             out.emit({"kind": "raw", "task": job["task"], "envs": job["envs"], "error": f"{type(e).__name__}: {str(e)[:400]}"})
     if "train" in job["sections"]:
         measure_train(job, out, deadline)
+
+
+# --------------------------------------------------------------------------- ablation
+def measure_ablation(job: dict, out: Out, deadline: float) -> None:
+    """Side by side in one process, on one task and env count, the choices made for speed:
+    * gate: warm-up skipped with `lax.cond` vs the branch-free mask (learner.make_train_step);
+    * solver: the point-mass scene's solver caps (iterations 4, ls_iterations 6) vs MuJoCo's
+      defaults (100, 50), on the learner's env (wrapped, random actions)."""
+    jax = _jax()
+    import copy
+
+    from skill_mjx import envs
+
+    task, E = job["task"], job["envs"]
+    env = envs.make(task)
+    base = {"kind": "ablation", "task": task, "envs": E}
+    if hasattr(env, "mj_model"):
+        from skill_mjx.envs.scene import mjx
+
+        for variant in ("mujoco-default", "scene"):
+            rec = {**base, "what": "solver", "variant": variant}
+            if time.perf_counter() > deadline - 5:
+                out.emit({**rec, "skipped": "job deadline"})
+                continue
+            e = envs.make(task)
+            if variant == "mujoco-default":
+                m = copy.copy(e.mj_model)  # load_model is cached: never mutate the shared MjModel
+                m.opt.iterations, m.opt.ls_iterations = 100, 50
+                e.mj_model, e.model = m, mjx.put_model(m)
+            rec.update(iterations=int(e.mj_model.opt.iterations), ls_iterations=int(e.mj_model.opt.ls_iterations))
+            try:
+                rec.update(wrapped_rate(e, E, e.episode_length, job["chunk_iters"], job["measure_s"] / 2, deadline))
+            except Exception as ex:  # noqa: BLE001
+                rec["error"] = f"{type(ex).__name__}: {str(ex)[:300]}"
+            out.emit(rec)
+    for rr in job["rrs"]:
+        U = updates_for(rr)
+        B = batch_for(rr, E, U)
+        for gate in ("cond", "mask"):
+            rec = {**base, "what": "gate", "variant": gate, "rr_target": rr, "batch": B, "seq_len": SEQ_LEN,
+                   "updates_per_iter": U, "chunk_iters": job["chunk_iters"], "rr": actual_rr(U, B, SEQ_LEN, E)}
+            if time.perf_counter() > deadline - 5:
+                out.emit({**rec, "skipped": "job deadline"})
+                continue
+            try:
+                run_learner(bench_config(task, E, B, U, job["chunk_iters"]), env, out, rec, job["measure_s"], deadline, gate=gate)
+            except Exception as ex:  # noqa: BLE001
+                out.emit({**rec, "error": f"{type(ex).__name__}: {str(ex)[:400]}"})
 
 
 # --------------------------------------------------------------------------- learner
@@ -693,6 +755,7 @@ WORKERS = {
     "ours": measure_ours,
     "brax": measure_brax,
     "learner": measure_learner,
+    "ablation": measure_ablation,
     "solve-ours": measure_solve_ours,
     "solve-brax": measure_solve_brax,
 }
@@ -720,7 +783,7 @@ def parse_args(argv):
     p.add_argument("--quick", action="store_true", help="tiny sizes for a CPU smoke run")
     p.add_argument("--sizes", help="env counts, e.g. 1024,4096,16384 (quick: 8,16)")
     p.add_argument("--families", default="pointmass,railpush")
-    p.add_argument("--sections", default="train,raw,brax,learner,solve")
+    p.add_argument("--sections", default="learner,ablation,train,raw,brax,solve")
     p.add_argument("--rr", default="1,32", help="replay ratios of our training runs")
     p.add_argument("--brax-rr", default="32", help="replay ratios of the Brax runs (peer comparison: 32)")
     p.add_argument("--no-brax", action="store_true")
@@ -755,6 +818,9 @@ def plan(args, existing_done: set[str], tasks_known: list[str] | None) -> tuple[
         else:
             jobs.append(job)
 
+    if "ablation" in sections:
+        add({"id": f"ablation:{FAMILY_TASK['pointmass']}:{sizes[0]}", "type": "ablation", "task": FAMILY_TASK["pointmass"],
+             "envs": sizes[0], "rrs": rrs, "chunk_iters": C, "measure_s": measure_s, "est_s": 60 if quick else 240})
     if "learner" in sections:
         add({"id": "learner", "type": "learner", "batches": [16, 64] if quick else [256, 4096], "updates_per_iter": 5 if quick else 50,
              "chunk_iters": 4 if quick else 10, "measure_s": measure_s, "est_s": 40 if quick else 60})
@@ -832,10 +898,25 @@ def run_job(job: dict, timeout_s: float, log_path: Path, inline: bool) -> list[d
     return records
 
 
+def code_version() -> str:
+    """A hash of what the numbers depend on (the package, the scenes, the bench): results of
+    other code are not merged, so a resumed run never mixes two versions in one table."""
+    import hashlib
+
+    h = hashlib.sha256()
+    files = sorted([*(ROOT / "src" / "skill_mjx").rglob("*.py"), *(ROOT / "envs_xml").glob("*.xml"),
+                    *(ROOT / "bench").glob("*.py")])
+    for f in files:
+        h.update(str(f.relative_to(ROOT)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:12]
+
+
 def record_key(r: dict) -> str:
     if r.get("kind") in ("job-status", "job-error", "device"):
         return f"{r.get('kind')}|{r.get('job')}"
-    parts = [r.get("kind"), r.get("method"), r.get("task"), r.get("envs"), r.get("rr_target"), r.get("batch")]
+    parts = [r.get("kind"), r.get("method"), r.get("task"), r.get("envs"), r.get("rr_target"), r.get("batch"),
+             r.get("what"), r.get("variant")]
     return "|".join("" if p is None else str(p) for p in parts)
 
 
@@ -866,6 +947,7 @@ def main(argv=None) -> int:
     # 2. previous results of this card (merge), then the plan. Besides <out>, full runs mirror their
     #    results to runs/bench/ (git-ignored, so it survives between calls on a warm device machine).
     json_path = out_dir / "benchmarks.json"
+    code = code_version()
     mirror = None if args.quick else ROOT / "runs" / "bench" / "benchmarks.json"
     prev = None
     for cand in ([json_path] + ([mirror] if mirror else [])) if not args.fresh else []:
@@ -875,6 +957,9 @@ def main(argv=None) -> int:
             continue
         if data.get("device", {}).get("device_kind") != dev["device_kind"] or data.get("quick") != args.quick:
             print(f"note: {cand} holds results of another card or mode: not merged", flush=True)
+            continue
+        if data.get("code") != code:
+            print(f"note: {cand} holds results of another code version ({data.get('code')}, now {code}): not merged", flush=True)
             continue
         if prev is None or data.get("updated", "") > prev.get("updated", ""):
             prev = data
@@ -890,7 +975,7 @@ def main(argv=None) -> int:
     args.no_brax = not use_brax
     jobs, notes = plan(args, done_jobs, dev["tasks"])
     commands = list((prev or {}).get("commands", [])) + ([command] if jobs else [])
-    meta = {"device": dev, "quick": args.quick, "brax_note": brax_note, "commands": commands}
+    meta = {"device": dev, "code": code, "quick": args.quick, "brax_note": brax_note, "commands": commands}
 
     def save():
         data = dict(meta, updated=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
@@ -996,6 +1081,9 @@ def _brief(r):
         return f"brax {r['task']} {r['envs']} RR {r['rr']:.3g}: {_si(r.get('env_steps_per_s'))} env steps/s"
     if k == "learner":
         return f"learner {r['batch']}x{r['seq_len']}: {_si(r.get('updates_per_s'))} upd/s"
+    if k == "ablation":
+        v = r.get("env_steps_per_s") or r.get("wrapped_env_steps_per_s")
+        return f"ablation {r['what']}={r['variant']}" + (f" RR {r['rr']:.3g}" if r.get("rr") else "") + f": {_si(v)} env steps/s"
     if k == "solve":
         return f"solve {r['method']}: solved={r.get('solved')} in {_s(r.get('wall_s'))} s"
     if k == "device":
@@ -1108,6 +1196,30 @@ def render_markdown(data: dict) -> str:
                  f"action {r0['action_size']}, 2 tasks) with {r0['updates_per_iter']} updates per iteration, so acting is "
                  "a negligible share; Table 1 networks (policy 100-100, Q 200-200, inference 100-100 over H+1 = 6 states), "
                  "Retrace over N = 10, Adam, Polyak target.")
+        L.append("")
+
+    # ablations: the speed choices, side by side in one process
+    ab = [r for r in data["records"] if r.get("kind") == "ablation"]
+    if ab:
+        L.append("## Ablations (side by side, one process)")
+        L.append("")
+        L.append("| what | variant | task | envs | RR (B×N, U) | env steps/s | updates/s | compile s |")
+        L.append("|---|---|---|---|---|---|---|---|")
+        for r in ab:
+            if r.get("error") or r.get("skipped"):
+                L.append(f"| {r['what']} | {r['variant']} | {r['task']} | {r['envs']} | | {r.get('error') or r.get('skipped')} | | |")
+                continue
+            if r["what"] == "gate":
+                L.append(f"| gate | {r['variant']} | {r['task']} | {r['envs']} | {_rrs(r['rr'])} ({r['batch']}×{r['seq_len']}, "
+                         f"{r['updates_per_iter']}) | {_si(r.get('env_steps_per_s'))} | {_si(r.get('updates_per_s'))} | {_s(r.get('compile_s'))} |")
+            else:
+                L.append(f"| solver | {r['variant']} (iterations {r['iterations']}, ls {r['ls_iterations']}) | {r['task']} | "
+                         f"{r['envs']} | random actions, wrapped env | {_si(r.get('wrapped_env_steps_per_s'))} | — | "
+                         f"{_s(r.get('wrapped_compile_s'))} |")
+        L.append("")
+        L.append("gate: how the learner skips updates until the replay is ready — `lax.cond` (a branch in the compiled "
+                 "loop) or the default mask (updates always computed, kept only when ready). solver: the point-mass "
+                 "scene's Newton caps against MuJoCo's defaults.")
         L.append("")
 
     # time to solve

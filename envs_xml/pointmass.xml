@@ -2,7 +2,9 @@
      edge is a joint limit, so MJX steps it at tens of millions of steps/s. -->
 <mujoco model="pointmass">
   <compiler angle="radian"/>
-  <option timestep="0.01" integrator="Euler"/>
+  <!-- The only constraints are the two slide limits: Newton converges in one or two
+       iterations, so small caps keep MJX's solver loops short (same as the arm). -->
+  <option timestep="0.01" integrator="Euler" iterations="4" ls_iterations="6"/>
   <default>
     <joint type="slide" damping="2" limited="true" range="-1 1"/>
     <motor gear="2" ctrllimited="true" ctrlrange="-1 1"/>

@@ -85,7 +85,9 @@ def _optimizer(max_grad_norm: float):
 
 
 def _all_finite(tree) -> jax.Array:
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]))
+    """One scalar test instead of one reduction per leaf: a NaN or Inf anywhere makes the global
+    norm non-finite (so does a norm that overflows float32, which the update should skip too)."""
+    return jnp.isfinite(optax.global_norm(tree))
 
 
 @dataclasses.dataclass(frozen=True)

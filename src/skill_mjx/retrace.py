@@ -1,4 +1,4 @@
-"""Retrace targets (Munos et al., 2016) via a reverse `lax.scan`, rlax-style.
+"""Retrace targets (Munos et al., 2016) via a reverse (unrolled) `lax.scan`, rlax-style.
 
 Unbatched and time-major: vmap over the batch. Used by the critic loss on
 entropy-augmented rewards (paper Eq. 4, 7; DESIGN "Learning").
@@ -50,5 +50,6 @@ def retrace_targets(
         return g_prev, g_prev
 
     xs = (r_t[:-1], discount_t[:-1], v_t[:-1], q_t, c_t)
-    _, gs = jax.lax.scan(backward, g_last, xs, reverse=True)
+    # Unrolled: K is small and static; a rolled loop costs a host read-back per trip on a GPU.
+    _, gs = jax.lax.scan(backward, g_last, xs, reverse=True, unroll=True)
     return jnp.concatenate([gs, g_last[None]])

@@ -88,8 +88,9 @@ class PointMass:
             task = jax.random.randint(k_task, (), 0, self.num_tasks)
         data = mjx.make_data(self.model)
         qpos = jax.random.uniform(k_pos, (2,), minval=-1.0, maxval=1.0) * self.spec.start_noise
+        # No mjx.forward: the observation reads qpos/qvel only and mjx.step runs forward first
+        # (the auto-reset builds a fresh state every step, so this is on the hot path).
         data = data.replace(qpos=qpos)
-        data = mjx.forward(self.model, data)
         zero = jnp.zeros((), jnp.float32)
         return State(
             pipeline_state=data,

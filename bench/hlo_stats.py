@@ -1,0 +1,159 @@
+#!/usr/bin/env python
+"""Kernels and loops of a compiled program, read from its optimised HLO.
+
+On a GPU, every instruction of a non-fused computation that is not pure
+bookkeeping (parameter, tuple, get-tuple-element, bitcast, constant) is one
+kernel launch or one copy: a fusion, a cuBLAS/cuDNN custom call, a copy, a
+non-fused dynamic-update-slice... Every `while` is a loop whose condition the
+host reads back each trip (no CUDA-graph conditional nodes by default), and
+every `conditional` one more read-back. For a launch-bound program (tiny
+matmuls), launches per update and loop trips per update are the cost model.
+
+    python bench/hlo_stats.py [--task pointmass-leftright] [--envs 1024] [--batch 102] [--updates 1]
+                              [--gate mask|cond] [--json out.json]
+
+Prints, for the training chunk (`Learner.step`), the launches of one chunk
+iteration (acting + updates) with every loop expanded by its known trip
+count, and the loops inside it. Run on the GPU machine for GPU numbers (the
+CPU backend fuses differently, and lowers threefry as a rolled loop, which is
+counted here as one launch, as a GPU's unrolled fusion would be).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+
+BOOKKEEPING = {"parameter", "tuple", "get-tuple-element", "bitcast", "constant", "after-all", "partition-id",
+               "replica-id", "opt-barrier", "add-dependency"}
+_COMP = re.compile(r"^(ENTRY\s+)?%?([\w.\-]+)\s*\(.*\)\s*->\s*.*\{\s*$")
+_INST = re.compile(r"^\s*(?:ROOT\s+)?%?[\w.\-]+\s*=\s*.*?\s([a-z][\w\-]*)\((.*)$")
+
+
+def parse(text: str):
+    """-> (entry name, {computation: [(opcode, rest of line)]})."""
+    comps, entry, cur = {}, None, None
+    for line in text.splitlines():
+        m = _COMP.match(line)
+        if m:
+            cur = m.group(2)
+            comps[cur] = []
+            if m.group(1):
+                entry = cur
+            continue
+        if line.strip() == "}":
+            cur = None
+            continue
+        if cur is not None:
+            mi = _INST.match(line)
+            if mi:
+                comps[cur].append((mi.group(1), line))
+    return entry, comps
+
+
+def _called(rest: str, key: str) -> list[str]:
+    m = re.search(key + r"=\{?([^},]+(?:,\s*%?[\w.\-]+)*)\}?", rest)
+    return [c.strip().lstrip("%") for c in m.group(1).split(",")] if m else []
+
+
+def _is_threefry(line: str) -> bool:
+    """jax's threefry2x32 on CPU: a 5-trip loop whose state is one s32 counter and u32 words only."""
+    m = re.search(r"=\s*\((.*?)\)\s*while\(", line)
+    if not m or _trip(line) != 5:
+        return False
+    kinds = set(re.findall(r"\b([a-z]+\d*)\[", m.group(1)))
+    return kinds <= {"s32", "u32"} and "u32" in kinds
+
+
+def _trip(rest: str):
+    m = re.search(r'known_trip_count[^0-9]*"?n"?\s*:\s*"?(\d+)', rest)
+    return int(m.group(1)) if m else None
+
+
+def launches(comps, name: str, loops: list, depth: int = 0, seen=None) -> float:
+    """Launches of one execution of computation `name`, loops expanded (unknown trips count once)."""
+    total = 0.0
+    for op, rest in comps.get(name, []):
+        if op in BOOKKEEPING:
+            continue
+        if op == "while" and _is_threefry(rest):  # the CPU backend lowers threefry as a rolled loop; GPUs fuse it
+            total += 1
+        elif op == "while":
+            body, cond = _called(rest, "body")[0], _called(rest, "condition")[0]
+            n = _trip(rest)
+            per = launches(comps, body, loops, depth + 1) + launches(comps, cond, loops, depth + 1) + 1  # +1: the read-back
+            loops.append({"depth": depth, "trip_count": n, "launches_per_trip": per})
+            total += per * (n or 1)
+        elif op == "conditional":
+            branches = _called(rest, "branch_computations") or _called(rest, "true_computation") + _called(rest, "false_computation")
+            total += 1 + max((launches(comps, b, loops, depth + 1) for b in branches), default=0)
+            loops.append({"depth": depth, "conditional": len(branches)})
+        elif op == "call":
+            total += sum(launches(comps, c, loops, depth) for c in _called(rest, "to_apply"))
+        else:
+            total += 1
+    return total
+
+
+def chunk_stats(text: str) -> dict:
+    entry, comps = parse(text)
+    loops: list = []
+    total = launches(comps, entry, loops)
+    outer = [lp for lp in loops if lp.get("depth") == 0 and "trip_count" in lp]
+    main = max(outer, key=lambda lp: (lp["trip_count"] or 0) * lp["launches_per_trip"]) if outer else None
+    inner = [lp for lp in loops if lp.get("depth", 0) >= 1]
+    return {
+        "launches_per_chunk": total,
+        "chunk_iterations": main["trip_count"] if main else None,
+        "launches_per_iteration": main["launches_per_trip"] if main else None,
+        "while_loops": sum("trip_count" in lp for lp in loops),
+        "conditionals": sum("conditional" in lp for lp in loops),
+        "inner_loops": sorted(((lp.get("trip_count"), round(lp.get("launches_per_trip", 0))) for lp in inner if "trip_count" in lp),
+                              key=lambda x: -(x[0] or 1) * x[1]),
+    }
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--task", default="pointmass-leftright", help="a registered task, or 'null' (bench.py's free env: the learner alone)")
+    p.add_argument("--envs", type=int, default=1024)
+    p.add_argument("--batch", type=int, default=102)
+    p.add_argument("--updates", type=int, default=1)
+    p.add_argument("--chunk-iters", type=int, default=10)
+    p.add_argument("--gate", default="mask", choices=("mask", "cond"))
+    p.add_argument("--json")
+    a = p.parse_args(argv)
+    import jax
+
+    from skill_mjx import envs
+    from skill_mjx.config import Config
+    from skill_mjx.learner import hparams_from, make_train_step
+
+    cfg = Config(task="pointmass-leftright" if a.task == "null" else a.task, num_envs=a.envs, batch_size=a.batch, updates_per_iter=a.updates, chunk_iters=a.chunk_iters,
+                 replay_capacity=a.envs * 64)
+    if a.task == "null":
+        sys.path.insert(0, str(ROOT / "bench"))
+        from bench import null_env
+
+        env = null_env()
+    else:
+        env = envs.make(a.task)
+    learner = make_train_step(cfg, env, gate=a.gate)
+    ts = jax.eval_shape(lambda: learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))
+    text = learner.step.lower(ts).compile().as_text()
+    stats = {"backend": jax.default_backend(), "task": a.task, "envs": a.envs, "batch": a.batch, "updates_per_iter": a.updates,
+             "gate": a.gate, **chunk_stats(text)}
+    print(json.dumps(stats, indent=1))
+    if a.json:
+        Path(a.json).write_text(json.dumps(stats, indent=1))
+    return stats
+
+
+if __name__ == "__main__":
+    main()
