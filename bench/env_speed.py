@@ -38,15 +38,28 @@ from skill_mjx import envs
 FAMILIES = ("springwall", "lwall", "railpush")
 
 
-def measure(fn, *args):
-    """Compile `fn`, run it once to warm up, then time a second run."""
+def _compile(fn, args):
     t0 = time.perf_counter()
     compiled = jax.jit(fn).lower(*args).compile()
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(*args))
-    t1 = time.perf_counter()
-    out = jax.block_until_ready(compiled(*args))
-    return compile_s, time.perf_counter() - t1, out
+    return compiled, time.perf_counter() - t0
+
+
+def measure_all(jobs):
+    """jobs: [(fn, args)]. Compile all concurrently (XLA compiles in parallel threads; the GPU
+    machine has 16 cores and compiles dominate this script), then for each: run once to warm up
+    and time a second run. Returns [(compile_s, run_s, out)]; compile_s is each program's own
+    wall time to compile (overlapping the others')."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
+        compiled = list(pool.map(lambda j: _compile(*j), jobs))
+    results = []
+    for (fn, args), (c, compile_s) in zip(jobs, compiled):
+        jax.block_until_ready(c(*args))
+        t1 = time.perf_counter()
+        out = jax.block_until_ready(c(*args))
+        results.append((compile_s, time.perf_counter() - t1, out))
+    return results
 
 
 def rollout_fn(step, num_envs: int, action_size: int, steps: int):
@@ -99,12 +112,17 @@ def bench_family(family: str, num_envs: int, steps: int) -> dict:
     bare_state = jax.jit(bare.reset)(key)
     row = {"family": family, "task": env.name, "envs": num_envs, "steps": steps, "substeps": env.substeps}
     n = num_envs * steps
-    c, t, (_, bad, _, _) = measure(rollout_fn(full.step, num_envs, env.action_size, steps), state, key)
-    row.update(full_compile_s=c, full_s=t, full_env_sps=n / t, full_nonfinite=int(bad))
-    c, t, _ = measure(rollout_fn(bare.step, num_envs, env.action_size, steps), bare_state, key)
-    row.update(env_compile_s=c, env_s=t, env_env_sps=n / t)
     raw = raw_fn(env.model, num_envs, env.mj_model.nu, env.substeps, steps)
-    c, t, _ = measure(raw, state.pipeline_state, key)
+    t0 = time.perf_counter()
+    (c, t, (_, bad, _, _)), (c2, t2, _), (c3, t3, _) = measure_all([
+        (rollout_fn(full.step, num_envs, env.action_size, steps), (state, key)),
+        (rollout_fn(bare.step, num_envs, env.action_size, steps), (bare_state, key)),
+        (raw, (state.pipeline_state, key)),
+    ])
+    row["wall_s"] = time.perf_counter() - t0
+    row.update(full_compile_s=c, full_s=t, full_env_sps=n / t, full_nonfinite=int(bad))
+    row.update(env_compile_s=c2, env_s=t2, env_env_sps=n / t2)
+    c, t = c3, t3
     row.update(raw_compile_s=c, raw_s=t, raw_env_sps=n / t, raw_physics_sps=n * env.substeps / t)
     row["full_over_raw"] = row["full_env_sps"] / row["raw_env_sps"]
     row["reset_share"] = 1.0 - row["full_env_sps"] / row["env_env_sps"]

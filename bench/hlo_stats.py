@@ -10,7 +10,7 @@ every `conditional` one more read-back. For a launch-bound program (tiny
 matmuls), launches per update and loop trips per update are the cost model.
 
     python bench/hlo_stats.py [--task pointmass-leftright] [--envs 1024] [--batch 102] [--updates 1]
-                              [--gate mask|cond] [--json out.json]
+                              [--gate mask|cond] [--src OTHER/src] [--json out.json]
 
 Prints, for the training chunk (`Learner.step`), the launches of one chunk
 iteration (acting + updates) with every loop expanded by its known trip
@@ -126,9 +126,12 @@ def main(argv=None):
     p.add_argument("--batch", type=int, default=102)
     p.add_argument("--updates", type=int, default=1)
     p.add_argument("--chunk-iters", type=int, default=10)
-    p.add_argument("--gate", default="mask", choices=("mask", "cond"))
+    p.add_argument("--gate", choices=("mask", "cond"), help="the learner's warm-up gate (default: the learner's default)")
+    p.add_argument("--src", help="another source tree's src/ to import skill_mjx from (e.g. a `git worktree` of an older commit)")
     p.add_argument("--json")
     a = p.parse_args(argv)
+    if a.src:
+        sys.path.insert(0, str(Path(a.src).resolve()))
     import jax
 
     from skill_mjx import envs
@@ -144,11 +147,11 @@ def main(argv=None):
         env = null_env()
     else:
         env = envs.make(a.task)
-    learner = make_train_step(cfg, env, gate=a.gate)
+    learner = make_train_step(cfg, env, **({"gate": a.gate} if a.gate else {}))
     ts = jax.eval_shape(lambda: learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))
     text = learner.step.lower(ts).compile().as_text()
     stats = {"backend": jax.default_backend(), "task": a.task, "envs": a.envs, "batch": a.batch, "updates_per_iter": a.updates,
-             "gate": a.gate, **chunk_stats(text)}
+             "gate": a.gate or "default", "src": a.src or "this tree", **chunk_stats(text)}
     print(json.dumps(stats, indent=1))
     if a.json:
         Path(a.json).write_text(json.dumps(stats, indent=1))
