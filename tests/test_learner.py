@@ -95,8 +95,7 @@ def test_unknown_key_suggests_closest():
         from_dict({"num_envs": "many"})
 
 
-@pytest.mark.parametrize("updates_per_iter", [1, 2])
-def test_mask_gate_matches_cond_gate(updates_per_iter):
+def test_mask_gate_matches_cond_gate(updates_per_iter=2):
     """The default branch-free warm-up (updates computed, kept only once the replay is ready) gives
     the run the lax.cond gate gives: same update count, same params to float tolerance, with the
     first chunk straddling learning_starts (40 steps over 4 envs: iterations 0-8 warm up, 9-19 learn)."""

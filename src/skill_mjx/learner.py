@@ -76,10 +76,27 @@ def make_networks(config: Config, env) -> Networks:
     )
 
 
+def _flat(inner: optax.GradientTransformation) -> optax.GradientTransformation:
+    """`optax.flatten(inner)`, except for a parameter tree without leaves (e.g. the empty
+    embedding of a transfer controller), which it cannot concatenate."""
+    flat = optax.flatten(inner)
+
+    def init(params):
+        return (flat if jax.tree.leaves(params) else inner).init(params)
+
+    def update(updates, state, params=None):
+        return (flat if jax.tree.leaves(updates) else inner).update(updates, state, params)
+
+    return optax.GradientTransformation(init, update)
+
+
 def _optimizer(max_grad_norm: float):
+    """Adam (with global-norm clipping), its learning rate a traced hyper-parameter. `optax.flatten`
+    runs it on one flat vector of the network's parameters: one Adam kernel instead of one per leaf."""
+
     def make(learning_rate):
         adam = optax.adam(learning_rate)
-        return optax.chain(optax.clip_by_global_norm(max_grad_norm), adam) if max_grad_norm > 0 else adam
+        return _flat(optax.chain(optax.clip_by_global_norm(max_grad_norm), adam) if max_grad_norm > 0 else adam)
 
     return optax.inject_hyperparams(make)
 
