@@ -16,6 +16,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from skill_mjx.envs import pointmass  # noqa: E402
+from skill_mjx.plots import save_figure  # noqa: E402
 
 GOALS = [pointmass.UP, pointmass.RIGHT, pointmass.DOWN, pointmass.LEFT]
 
@@ -41,23 +42,45 @@ def trajectories(results: dict, name: str, npz: Path, out: Path, tag: str) -> Pa
         ax.set_xticks([])
         ax.set_yticks([])
         a3 = f" α3={p['alpha3']}" if "alpha3" in p else ""
-        ax.set_title(f"α2={p['alpha2']}{a3} seed {p['seed']}\n{p['n_goals_reached']} goal(s)", fontsize=8)
+        a1 = f"α1={p['alpha1']:g} " if "alpha1" in p else ""
+        ax.set_title(f"{a1}α2={p['alpha2']}{a3} seed {p['seed']}\n{p['n_goals_reached']} goal(s)", fontsize=8)
     fig.suptitle(f"{name}: 100 embedding samples per task,\nmean actions ({tag})", fontsize=9)
-    fig.tight_layout()
-    path = out / f"{name}-{tag}.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, out / f"{name}-{tag}.png", dpi=110)
+
+
+def _first(x):
+    return x[0] if isinstance(x, list) else x
+
+
+def entropy_curves(results: dict, out: Path, tag: str) -> Path | None:
+    """H[p(z|t)] (task 0) over training for every point of every experiment that logged it."""
+    exps = {n: e for n, e in results["experiments"].items() if any(p.get("entropy") for p in e["points"])}
+    if not exps:
+        return None
+    fig, axes = plt.subplots(1, len(exps), figsize=(3.4 * len(exps), 2.8), squeeze=False)
+    for ax, (name, exp) in zip(axes.flat, exps.items()):
+        for p in exp["points"]:
+            if p.get("entropy"):
+                ax.plot(np.asarray(p["kl_steps"]) / 1e3, [_first(h) for h in p["entropy"]], lw=1,
+                        label=f"α1 {p['alpha1']:g} α2 {p['alpha2']:g} s{p['seed']}")
+        ax.set_title(name, fontsize=8)
+        ax.set_xlabel("env steps (k)", fontsize=7)
+        ax.set_ylabel("H[p(z|t)] (nats)", fontsize=7)
+        ax.tick_params(labelsize=6)
+        ax.legend(fontsize=5)
+    return save_figure(fig, out / f"entropy-{tag}.png", dpi=110)
 
 
 def table(results: dict) -> str:
-    rows = ["| experiment | α2 | α3 | seed | success per task | goals reached | inference error |",
-            "| --- | --- | --- | --- | --- | --- | --- |"]
+    rows = ["| experiment | α1 | α2 | α3 | seed | success per task | goals reached | inference error | H[p(z|t)] first → last |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, exp in results["experiments"].items():
         for p in exp["points"]:
             succ = " / ".join(f"{s:.2f}" for s in p["success"])
-            rows.append(f"| {name} | {p['alpha2']} | {p.get('alpha3', '—')} | {p['seed']} | {succ} | {p['n_goals_reached']} "
-                        f"| {p['inference_error_mean']:.3f} |")
+            ent = p.get("entropy") or []
+            h = f"{_first(ent[0]):.2f} → {_first(ent[-1]):.2f}" if ent else "—"
+            rows.append(f"| {name} | {p.get('alpha1', '—')} | {p['alpha2']} | {p.get('alpha3', '—')} | {p['seed']} | {succ} "
+                        f"| {p['n_goals_reached']} | {p['inference_error_mean']:.3f} | {h} |")
     return "\n".join(rows)
 
 
@@ -72,6 +95,7 @@ def main():
     results = json.loads((res_dir / "pointmass-results.json").read_text())
     for name in results["experiments"]:
         print(trajectories(results, name, res_dir / f"{name}-trajectories.npz", out, args.tag))
+    print(entropy_curves(results, out, args.tag))
     print(table(results))
 
 
