@@ -239,7 +239,7 @@ def test_no_valid_checkpoint_is_a_one_line_error_and_changes_nothing(tmp_path, r
     line = one_line(err)
     last = REF_CHUNKS * soak.CHUNK
     assert line == (f"error: checkpoint {last} at {run / 'checkpoints' / str(last)} has format version 0; this code reads "
-                    f"version 1 (and {REF_CHUNKS - 1} older checkpoint(s) failed too)"), line
+                    f"version {checkpoint.FORMAT_VERSION} (and {REF_CHUNKS - 1} older checkpoint(s) failed too)"), line
     assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
 
 
@@ -731,3 +731,48 @@ def test_really_full_disk_is_one_line_through_the_cli(tiny_disk, target):
     err = "\n".join(err)
     failed = int(re.search(r"training stopped after chunk (\d+)", one_line(err)).group(1))
     _check_stopped_on_full_disk(run, target, err, failed)
+
+
+def test_closed_loop_echoes_are_dropped_and_everything_else_kept():
+    """The filter of the stderr held during a save: only tracebacks ending in the closed-loop error go."""
+    from skill_mjx.train import _without_closed_loop_echoes
+
+    echo = ("Traceback (most recent call last):\n  File \"base_events.py\", line 806, in call_soon_threadsafe\n"
+            "    self._check_closed()\nRuntimeError: Event loop is closed\n")
+    other = "Traceback (most recent call last):\n  File \"x.py\", line 1, in f\nValueError: a real error\n"
+    text = "warning: one\n" + echo + other + echo + "last line\n"
+    assert _without_closed_loop_echoes(text) == "warning: one\n" + other + "last line\n"
+    assert _without_closed_loop_echoes("Traceback (most recent call last):\n  cut short") == \
+        "Traceback (most recent call last):\n  cut short"  # an unfinished traceback is kept
+    # after a failed save the threads' echoes interleave mid-line (seen in CI's full-disk test)
+    from skill_mjx.train import _without_echo_fragments
+
+    mixed = ("Traceback (most recent call last):\n    self._check_closed()self._check_closed()\n"
+             "RuntimeError:     raise RuntimeError('Event loop is closed')Event loop is closed\n"
+             '  File "/usr/lib/python3.11/asyncio/base_events.py", line 519, in _check_closed\n'
+             "warning: kept\n")
+    assert _without_echo_fragments(mixed) == "warning: kept\n"
+
+
+def test_echo_filter_assembles_lines_per_thread():
+    """After a failed save sys.stderr is an `_EchoFilter`: a writer thread's echo pieces, interleaved
+    with the main thread's error line, are dropped and the error line arrives whole."""
+    import threading
+
+    from skill_mjx.train import _EchoFilter
+
+    sink = io.StringIO()
+    f = _EchoFilter(sink)
+
+    def other(text):
+        t = threading.Thread(target=f.write, args=(text,))
+        t.start()
+        t.join()
+
+    f.write("error: could not save")
+    other("RuntimeError")
+    f.write(" checkpoint 400\n")
+    other(": Event loop is closed\n")
+    other("    self._check_closed()\n")
+    f.write("warning: kept\n")
+    assert sink.getvalue() == "error: could not save checkpoint 400\nwarning: kept\n"

@@ -10,13 +10,17 @@ SIGTERM/SIGINT finish the running chunk, save a checkpoint and exit cleanly.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import errno
+import io
 import json
 import logging
 import os
+import re
 import signal
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -56,21 +60,116 @@ def abandoned_writes() -> bool:
     return _ABANDONED_WRITES
 
 
-def _quiet_abandoned_writes() -> None:
-    """After a failed save, orbax/tensorstore finish its other parallel writes in the background: asyncio
-    logs their errors as "never retrieved", absl logs orbax's, and callbacks reaching the closed event
-    loop raise "Event loop is closed" (as unraisable, or in orbax's writer threads). `CheckpointSaveError`
-    reports the failure once; these echoes of it are silenced for the rest of the process."""
-    global _ABANDONED_WRITES
-    if OWNS_STDERR and not _ABANDONED_WRITES:
-        # tensorstore prints the failed callbacks from its own threads straight to fd 2, past every
-        # Python hook: fd 2 goes to /dev/null, Python's sys.stderr keeps the terminal (a dup of it).
+_FD2_SILENCED = False  # fd 2 points at /dev/null, sys.stderr at a filtered dup of the real stderr
+
+_ECHO_FRAGMENTS = re.compile(
+    r"Traceback \(most recent call last\):|File \"[^\"]*asyncio[/\\]base_events\.py\", line \d+, in "
+    r"(?:call_soon_threadsafe|_check_closed)|self\._check_closed\(\)|raise RuntimeError\('Event loop is closed'\)|"
+    r"RuntimeError:|Event loop is closed")
+
+
+def _echo_only(line: str) -> bool:
+    """A line made only of pieces of the closed-loop echoes (they arrive interleaved mid-line)."""
+    return not _ECHO_FRAGMENTS.sub("", line).strip()
+
+
+def _without_closed_loop_echoes(text: str) -> str:
+    """Drop the tracebacks that end in "RuntimeError: Event loop is closed" (abandoned writes)."""
+    out, block = [], []
+    for line in text.splitlines(keepends=True):
+        if block:
+            block.append(line)
+            if not line.startswith((" ", "\t")):  # the traceback's last line: the exception
+                if line.strip() != "RuntimeError: Event loop is closed":
+                    out.extend(block)
+                block = []
+        elif line.startswith("Traceback (most recent call last):"):
+            block = [line]
+        else:
+            out.append(line)
+    return "".join(out + block)
+
+
+def _without_echo_fragments(text: str) -> str:
+    return "".join(line for line in text.splitlines(keepends=True) if not _echo_only(line))
+
+
+class _EchoFilter(io.TextIOBase):
+    """sys.stderr after a failed save: lines are assembled per writing thread (the writer threads
+    print their tracebacks piecewise, interleaved), and a whole line passes unless it is only echo
+    fragments; a thread's unfinished last line is held."""
+
+    def __init__(self, stream):
+        self._stream, self._bufs, self._lock = stream, {}, threading.Lock()
+
+    def write(self, text: str) -> int:
+        me = threading.get_ident()
+        with self._lock:
+            *lines, self._bufs[me] = (self._bufs.get(me, "") + text).split("\n")
+            for line in lines:
+                if not _echo_only(line):
+                    self._stream.write(line + "\n")
+        return len(text)
+
+    def flush(self) -> None:
+        self._stream.flush()
+
+    def fileno(self) -> int:
+        return self._stream.fileno()
+
+    def isatty(self) -> bool:
+        return self._stream.isatty()
+
+
+def _silence_fd2(real: int) -> None:
+    """fd 2 -> /dev/null (tensorstore's native prints); sys.stderr -> `real` (a dup of the real
+    stderr) through `_EchoFilter`."""
+    global _FD2_SILENCED
+    null = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 2)
+    os.close(null)
+    sys.stderr = _EchoFilter(os.fdopen(real, "w", buffering=1))
+    _FD2_SILENCED = True
+
+
+@contextlib.contextmanager
+def _stderr_held():
+    """Around a save in `python -m skill_mjx`: fd 2 goes to a temporary file and is replayed after
+    the save without the "Event loop is closed" echoes of a failed save's abandoned writes, which
+    start while the save is still failing. On failure the echo filters go up before anything is
+    replayed, and fd 2 stays silenced for the rest of the process."""
+    if not OWNS_STDERR or _FD2_SILENCED:
+        yield
+        return
+    sys.stderr.flush()
+    real = os.dup(2)
+    held = tempfile.TemporaryFile()
+    os.dup2(held.fileno(), 2)
+    ok = False
+    try:
+        yield
+        ok = True
+    finally:
         sys.stderr.flush()
-        keep = os.dup(2)
-        null = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(null, 2)
-        os.close(null)
-        sys.stderr = os.fdopen(keep, "w", buffering=1)
+        if ok:
+            os.dup2(real, 2)
+            os.close(real)
+        else:
+            _install_echo_filters()
+            _silence_fd2(real)
+        held.seek(0)
+        text = _without_closed_loop_echoes(held.read().decode(errors="replace"))
+        held.close()
+        if not ok:
+            text = _without_echo_fragments(text)
+        if text:
+            sys.stderr.write(text)
+            sys.stderr.flush()
+
+
+def _install_echo_filters() -> None:
+    """Logging of asyncio/absl off and the three exception hooks skip "Event loop is closed"."""
+    global _ABANDONED_WRITES
     _ABANDONED_WRITES = True
     for name in ("asyncio", "absl"):
         logging.getLogger(name).setLevel(logging.CRITICAL)
@@ -92,6 +191,18 @@ def _quiet_abandoned_writes() -> None:
 
         quiet.skill_mjx_quiet = True
         setattr(owner, name, quiet)
+
+
+def _quiet_abandoned_writes() -> None:
+    """After a failed save, orbax/tensorstore finish its other parallel writes in the background: asyncio
+    logs their errors as "never retrieved", absl logs orbax's, and callbacks reaching the closed event
+    loop raise "Event loop is closed" (as unraisable, in orbax's writer threads, or printed by
+    tensorstore's threads). `CheckpointSaveError` reports the failure once; these echoes of it are
+    silenced for the rest of the process (in `python -m skill_mjx`, fd 2 too: see `_stderr_held`)."""
+    _install_echo_filters()
+    if OWNS_STDERR and not _FD2_SILENCED:
+        sys.stderr.flush()
+        _silence_fd2(os.dup(2))
 
 
 def per_task(sums, counts):
@@ -260,8 +371,9 @@ def train(
         absl_logger.setLevel(logging.CRITICAL)
         failed = False
         try:
-            checkpoint.save(run_dir, chunk * per_chunk, state, config,
-                            extra={"chunk": chunk, "evals": len(evals)}, keep=config.checkpoint_keep)
+            with _stderr_held():
+                checkpoint.save(run_dir, chunk * per_chunk, state, config,
+                                extra={"chunk": chunk, "evals": len(evals)}, keep=config.checkpoint_keep)
         except Exception as e:  # OSError from our writes; tensorstore errors (ValueError) from orbax's
             failed = True
             _quiet_abandoned_writes()
