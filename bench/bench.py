@@ -21,7 +21,8 @@ number); the short table is printed last. Sections:
              networks) at batch 256 x N=10, and sampled transitions/s at 4096 x 10.
 * ablation -- side by side in one process at the first env count: the learning gate
              (`lax.cond` vs the default branch-free mask) at each RR, and the point-mass
-             scene's solver caps vs MuJoCo's defaults (wrapped env, random actions).
+             scene's solver caps vs MuJoCo's defaults (wrapped env; random actions, and
+             all-ones actions that hold the mass against both slide limits).
 * solve   -- wall time, compile included, until pointmass-4goal reaches eval
              success >= 0.9, ours vs Brax SAC.
 
@@ -287,8 +288,10 @@ def measure_raw(job: dict, out: Out, deadline: float) -> None:
     out.emit(rec)
 
 
-def wrapped_rate(env, E: int, L: int, C: int, measure_s: float, deadline: float) -> dict:
-    """env steps/s of the learner's env (`wrap` + vmap, random actions) in a donated scan of C steps."""
+def wrapped_rate(env, E: int, L: int, C: int, measure_s: float, deadline: float, actions: str = "random") -> dict:
+    """env steps/s of the learner's env (`wrap` + vmap) in a donated scan of C steps; actions "random"
+    (uniform) or "corner" (+1 on every actuator: the point mass pressed into the arena corner, both
+    slide limits active, as a trained policy that overshoots does)."""
     jax = _jax()
     from skill_mjx.envs import VmapEnv, wrap
 
@@ -299,7 +302,7 @@ def wrapped_rate(env, E: int, L: int, C: int, measure_s: float, deadline: float)
         k, k_run = jax.random.split(k)
 
         def body(s, kk):
-            a = jax.random.uniform(kk, (E, A), minval=-1.0, maxval=1.0)
+            a = jax.random.uniform(kk, (E, A), minval=-1.0, maxval=1.0) if actions == "random" else jax.numpy.ones((E, A))
             return venv.step(s, a), None
 
         s, _ = jax.lax.scan(body, s, jax.random.split(k_run, C))
@@ -425,7 +428,8 @@ def measure_ablation(job: dict, out: Out, deadline: float) -> None:
     """Side by side in one process, on one task and env count, the choices made for speed:
     * gate: warm-up skipped with `lax.cond` vs the branch-free mask (learner.make_train_step);
     * solver: the point-mass scene's solver caps (iterations 4, ls_iterations 6) vs MuJoCo's
-      defaults (100, 50), on the learner's env (wrapped, random actions)."""
+      defaults (100, 50), on the learner's env (wrapped), with random actions and with the mass
+      held in the arena corner (both slide limits active)."""
     jax = _jax()
     import copy
 
@@ -437,19 +441,20 @@ def measure_ablation(job: dict, out: Out, deadline: float) -> None:
     if hasattr(env, "mj_model"):
         from skill_mjx.envs.scene import mjx
 
-        for variant in ("mujoco-default", "scene"):
-            rec = {**base, "what": "solver", "variant": variant}
+        for variant, actions in (("mujoco-default", "random"), ("scene", "random"),
+                                 ("mujoco-default/corner", "corner"), ("scene/corner", "corner")):
+            rec = {**base, "what": "solver", "variant": variant, "actions": actions}
             if time.perf_counter() > deadline - 5:
                 out.emit({**rec, "skipped": "job deadline"})
                 continue
-            e = envs.make(task)
-            if variant == "mujoco-default":
-                m = copy.copy(e.mj_model)  # load_model is cached: never mutate the shared MjModel
+            e = copy.copy(envs.make(task))  # envs.make and load_model cache: never mutate the shared ones
+            if variant.startswith("mujoco-default"):
+                m = copy.copy(e.mj_model)
                 m.opt.iterations, m.opt.ls_iterations = 100, 50
                 e.mj_model, e.model = m, mjx.put_model(m)
             rec.update(iterations=int(e.mj_model.opt.iterations), ls_iterations=int(e.mj_model.opt.ls_iterations))
             try:
-                rec.update(wrapped_rate(e, E, e.episode_length, job["chunk_iters"], job["measure_s"] / 2, deadline))
+                rec.update(wrapped_rate(e, E, e.episode_length, job["chunk_iters"], job["measure_s"] / 2, deadline, actions))
             except Exception as ex:  # noqa: BLE001
                 rec["error"] = f"{type(ex).__name__}: {str(ex)[:300]}"
             out.emit(rec)
@@ -1222,7 +1227,7 @@ def render_markdown(data: dict) -> str:
                          f"{r['updates_per_iter']}) | {_si(r.get('env_steps_per_s'))} | {_si(r.get('updates_per_s'))} | {_s(r.get('compile_s'))} |")
             else:
                 L.append(f"| solver | {r['variant']} (iterations {r['iterations']}, ls {r['ls_iterations']}) | {r['task']} | "
-                         f"{r['envs']} | random actions, wrapped env | {_si(r.get('wrapped_env_steps_per_s'))} | — | "
+                         f"{r['envs']} | {r.get('actions', 'random')} actions, wrapped env | {_si(r.get('wrapped_env_steps_per_s'))} | — | "
                          f"{_s(r.get('wrapped_compile_s'))} |")
         L.append("")
         L.append("gate: how the learner skips updates until the replay is ready — `lax.cond` (a branch in the compiled "
