@@ -20,7 +20,7 @@ number); the short table is printed last. Sections:
 * learner -- updates/s of our update alone (replay pre-filled, Table 1
              networks) at batch 256 x N=10, and sampled transitions/s at 4096 x 10.
 * ablation -- side by side in one process at the first env count: the learning gate
-             (`lax.cond` vs the default branch-free mask) at each RR, and the point-mass
+             (the default `lax.cond` vs the branch-free mask) at each RR, and the point-mass
              scene's solver caps vs MuJoCo's defaults (wrapped env; random actions, and
              all-ones actions that hold the mass against both slide limits).
 * solve   -- wall time, compile included, until pointmass-4goal reaches eval
@@ -1231,7 +1231,7 @@ def render_markdown(data: dict) -> str:
                          f"{_s(r.get('wrapped_compile_s'))} |")
         L.append("")
         L.append("gate: how the learner skips updates until the replay is ready — `lax.cond` (a branch in the compiled "
-                 "loop) or the default mask (updates always computed, kept only when ready). solver: the point-mass "
+                 "loop, the default) or the mask (updates always computed, kept only when ready). solver: the point-mass "
                  "scene's Newton caps against MuJoCo's defaults.")
         L.append("")
 

@@ -96,8 +96,8 @@ def test_unknown_key_suggests_closest():
 
 
 def test_mask_gate_matches_cond_gate(updates_per_iter=2):
-    """The default branch-free warm-up (updates computed, kept only once the replay is ready) gives
-    the run the lax.cond gate gives: same update count, same params to float tolerance, with the
+    """The branch-free warm-up (updates computed, kept only once the replay is ready) gives the run
+    the default lax.cond gate gives: same update count, same params to float tolerance, with the
     first chunk straddling learning_starts (40 steps over 4 envs: iterations 0-8 warm up, 9-19 learn)."""
     cfg = Config(**dict(TINY, updates_per_iter=updates_per_iter))
     env = envs.make(cfg.task)

@@ -124,16 +124,18 @@ class Learner:
         return self.config.chunk_iters * self.config.num_envs
 
 
-def make_train_step(config: Config, env, donate: bool = True, axis_name: str | None = None, gate: str = "mask") -> Learner:
+def make_train_step(config: Config, env, donate: bool = True, axis_name: str | None = None, gate: str = "cond") -> Learner:
     """Build the learner for `config` on `env` (an unwrapped registered task).
 
     axis_name: the learner is one shard of a data-parallel run (`skill_mjx.parallel`): `config`
     holds one shard's envs, replay and batch; gradients, losses and the observation statistics
     are averaged over the named axis (vmap or shard_map), so every shard keeps the same params.
-    gate: how an iteration skips learning until the replay holds enough rows: "mask" (default)
-    always computes the updates and keeps their result only when ready, so the compiled loop has
-    no data-dependent branch; "cond" branches with `lax.cond` (no wasted updates during warm-up).
-    Both give the same result; the choice is for speed (docs/benchmarks.md).
+    gate: how an iteration skips learning until the replay holds enough rows: "cond" (default)
+    branches with `lax.cond`; "mask" always computes the updates and keeps their result only when
+    ready, so the compiled loop has no data-dependent branch. Both give the same result; the choice
+    is for speed and is measured side by side by `bench/bench.py`'s ablation section (on CPU the
+    mask is slower: XLA fuses the replay insert with the sampling gather and then copies the whole
+    buffer every iteration; docs/performance.md).
     Raises `ConfigError` naming the value when sizes are inconsistent.
     """
     if gate not in ("mask", "cond"):
