@@ -58,6 +58,24 @@ def test_sweep_over_traced_hparams_is_one_program(learner):
     assert not all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(p0), jax.tree.leaves(p1)))
 
 
+def test_embedding_rate_scales_only_the_embedding_step():
+    """lr_embedding: 0 and lr_policy give the same update; 3x lr_policy moves p(z|t) exactly 3x as far
+    on the first update (Adam's first step is linear in its rate) and leaves the policy's step alone."""
+    cfg = Config(**{**TINY, "learning_starts": 4 * TINY["chunk_iters"], "lr_policy": 1e-3})  # one update
+    learner = make_train_step(cfg, envs.make(cfg.task), donate=False)
+    hps = jax.tree.map(lambda x: jnp.stack([x] * 3), hparams_from(cfg)).replace(lr_embedding=jnp.array([0.0, 1e-3, 3e-3]))
+    before = jax.jit(jax.vmap(learner.init))(jnp.stack([jax.random.PRNGKey(0)] * 3), hps)
+    after, _ = jax.jit(jax.vmap(learner.step))(before)
+    np.testing.assert_array_equal(after.updates, [1, 1, 1])
+    step = lambda f: [a - b for a, b in zip(jax.tree.leaves(f(after.params)), jax.tree.leaves(f(before.params)))]  # noqa: E731
+    for d in step(lambda p: p.embedding):
+        assert np.abs(d[0]).max() > 1e-4
+        np.testing.assert_array_equal(d[1], d[0])
+        np.testing.assert_allclose(d[2], 3 * d[0], rtol=1e-4, atol=1e-7)
+    for d in step(lambda p: p.policy):
+        np.testing.assert_array_equal(d[2], d[0])
+
+
 def test_nonfinite_loss_skips_update_and_is_counted(learner):
     ts = learner.init(jax.random.PRNGKey(0), hparams_from(learner.config))
     ts, _ = learner.step(ts)

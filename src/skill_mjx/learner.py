@@ -54,7 +54,8 @@ def hparams_from(config: Config) -> HParams:
     f = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     return HParams(
         alpha1=f(config.alpha1), alpha2=f(config.alpha2), alpha3=f(config.alpha3),
-        lr_policy=f(config.lr_policy), lr_q=f(config.lr_q), lr_inference=f(config.lr_inference), tau=f(config.tau),
+        lr_policy=f(config.lr_policy), lr_q=f(config.lr_q), lr_inference=f(config.lr_inference),
+        lr_embedding=f(config.lr_embedding), tau=f(config.tau),
     )
 
 
@@ -199,6 +200,10 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
         hp, p, o = ts.hparams, ts.params, ts.opt_state
         actor_p = {"policy": p.policy, "embedding": p.embedding}
         u_a, o_a = opt(learning_rate=hp.lr_policy).update({"policy": grads.policy, "embedding": grads.embedding}, o["actor"], actor_p)
+        # A separate embedding rate scales its Adam step (the step is linear in the rate, so this is
+        # Adam at lr_embedding, sharing the actor's moments): 0 keeps lr_policy.
+        emb_scale = jnp.where(hp.lr_embedding > 0, hp.lr_embedding / hp.lr_policy, 1.0)
+        u_a = {"policy": u_a["policy"], "embedding": jax.tree.map(lambda u: u * emb_scale, u_a["embedding"])}
         u_q, o_q = opt(learning_rate=hp.lr_q).update(grads.q, o["q"], p.q)
         u_i, o_i = opt(learning_rate=hp.lr_inference).update(grads.inference, o["inference"], p.inference)
         actor_p = optax.apply_updates(actor_p, u_a)

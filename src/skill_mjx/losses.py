@@ -44,6 +44,7 @@ class HParams:
     lr_policy: jax.Array  # Adam step of policy and embedding
     lr_q: jax.Array
     lr_inference: jax.Array
+    lr_embedding: jax.Array  # 0 = lr_policy
     tau: jax.Array  # Polyak rate of the target Q
 
 
