@@ -84,3 +84,16 @@ def test_losses_finite(setup):
     total, metrics = loss(params, *args)
     assert bool(jnp.isfinite(total))
     assert all(bool(jnp.isfinite(v)) for v in metrics.values())
+
+
+@pytest.mark.parametrize("use_action", [True, False])
+def test_inference_sees_the_action_only_when_asked(use_action):
+    """inference_action=False is q(z|s^H): its output does not depend on the action, and its first
+    layer takes the flattened segment alone."""
+    net = nw.Inference((8,), 4, use_action=use_action)
+    seg, a = jnp.ones((3, 2, 5)), jnp.zeros((3, 2))
+    params = net.init(jax.random.PRNGKey(0), seg, a)
+    kernel = params["params"]["MLP_0"]["Dense_0"]["kernel"]
+    assert kernel.shape[0] == 10 + (2 if use_action else 0)
+    moved = not np.allclose(net.apply(params, seg, a), net.apply(params, seg, a + 1.0))
+    assert moved == use_action

@@ -120,12 +120,13 @@ def test_sweep_one_point_per_axis(tmp_path):
     sweep.write_text(yaml.safe_dump({
         "task": "pointmass-leftright", **{k: yaml.safe_load(v) for k, v in (o.split("=") for o in TINY)},
         "total_env_steps": 200, "run_dir": str(tmp_path), "run_name": "sw",
-        "grid": {"alpha1": [0.01], "alpha2": [0.0, 0.01], "alpha3": [0.05], "seed": [0]},
+        "grid": {"alpha1": ["1e-2"], "alpha2": [0.0, 0.01], "alpha3": [0.05], "seed": [0]},  # "1e-2": YAML's string
     }))
     res = cli("sweep", "--exp", str(sweep))
     assert res.returncode == 0, res.stderr
     points = json.loads((tmp_path / "sw" / "points.json").read_text())
     assert [p["point"]["alpha2"] for p in points] == [0.0, 0.01]
+    assert [p["point"]["alpha1"] for p in points] == [0.01, 0.01]  # recorded as the typed value used
     assert all(len(p["success"]) == 2 for p in points)
     assert (tmp_path / "sw" / "points" / "1" / "metrics.jsonl").read_text().count("\n") == 2
 

@@ -43,7 +43,8 @@ def trajectories(results: dict, name: str, npz: Path, out: Path, tag: str) -> Pa
         ax.set_yticks([])
         a3 = f" α3={p['alpha3']}" if "alpha3" in p else ""
         a1 = f"α1={p['alpha1']:g} " if "alpha1" in p else ""
-        ax.set_title(f"{a1}α2={p['alpha2']}{a3} seed {p['seed']}\n{p['n_goals_reached']} goal(s)", fontsize=8)
+        lr = f" lr_z={p['lr_embedding']:g}" if "lr_embedding" in p else ""
+        ax.set_title(f"{a1}α2={p['alpha2']}{a3}{lr} seed {p['seed']}\n{p['n_goals_reached']} goal(s)", fontsize=8)
     fig.suptitle(f"{name}: 100 embedding samples per task,\nmean actions ({tag})", fontsize=9)
     return save_figure(fig, out / f"{name}-{tag}.png", dpi=110)
 
@@ -62,7 +63,8 @@ def entropy_curves(results: dict, out: Path, tag: str) -> Path | None:
         for p in exp["points"]:
             if p.get("entropy"):
                 ax.plot(np.asarray(p["kl_steps"]) / 1e3, [_first(h) for h in p["entropy"]], lw=1,
-                        label=f"α1 {p['alpha1']:g} α2 {p['alpha2']:g} s{p['seed']}")
+                        label=f"α1 {p['alpha1']:g} α2 {p['alpha2']:g}"
+                        + (f" lr_z {p['lr_embedding']:g}" if "lr_embedding" in p else "") + f" s{p['seed']}")
         ax.set_title(name, fontsize=8)
         ax.set_xlabel("env steps (k)", fontsize=7)
         ax.set_ylabel("H[p(z|t)] (nats)", fontsize=7)
@@ -72,14 +74,15 @@ def entropy_curves(results: dict, out: Path, tag: str) -> Path | None:
 
 
 def table(results: dict) -> str:
-    rows = ["| experiment | α1 | α2 | α3 | seed | success per task | goals reached | inference error | H[p(z|t)] first → last |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    rows = ["| experiment | α1 | α2 | α3 | lr p(z|t) | seed | success per task | goals reached | inference error | H[p(z|t)] first → last |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, exp in results["experiments"].items():
         for p in exp["points"]:
             succ = " / ".join(f"{s:.2f}" for s in p["success"])
             ent = p.get("entropy") or []
             h = f"{_first(ent[0]):.2f} → {_first(ent[-1]):.2f}" if ent else "—"
-            rows.append(f"| {name} | {p.get('alpha1', '—')} | {p['alpha2']} | {p.get('alpha3', '—')} | {p['seed']} | {succ} "
+            rows.append(f"| {name} | {p.get('alpha1', '—')} | {p['alpha2']} | {p.get('alpha3', '—')} | {p.get('lr_embedding', '—')} "
+                        f"| {p['seed']} | {succ} "
                         f"| {p['n_goals_reached']} | {p['inference_error_mean']:.3f} | {h} |")
     return "\n".join(rows)
 

@@ -75,7 +75,7 @@ class _Bad(Exception):
 
 # Config fields that fix the state's structure and array shapes (and normalize_obs, which changes
 # what the saved statistics mean).
-SIGNATURE_FIELDS = ("task", "embedding", "latent_dim", "policy_hidden", "q_hidden", "inference_hidden", "num_envs",
+SIGNATURE_FIELDS = ("task", "embedding", "latent_dim", "policy_hidden", "q_hidden", "inference_hidden", "inference_action", "num_envs",
                     "replay_capacity", "seq_len", "history", "normalize_obs", "devices")
 
 

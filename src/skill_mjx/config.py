@@ -66,6 +66,7 @@ class Config:
     policy_hidden: tuple[int, ...] = (100, 100)
     q_hidden: tuple[int, ...] = (200, 200)
     inference_hidden: tuple[int, ...] = (100, 100)
+    inference_action: bool = True  # q(z|a, s^H) (Eq. 3); False: q(z|s^H), states only (Fig. 1)
     normalize_obs: bool = True
     # evaluation (fixed protocol, skill_mjx.evaluation) and output
     eval_every: int = 20_000  # env steps between evaluations; 0 = only at the end

@@ -65,7 +65,7 @@ def make_networks(config: Config, env) -> Networks:
     return Networks(
         policy=nw.Policy(config.policy_hidden, env.action_size),
         q=nw.QNetwork(config.q_hidden),
-        inference=nw.Inference(config.inference_hidden, spec.params_size),
+        inference=nw.Inference(config.inference_hidden, spec.params_size, config.inference_action),
         embedding=nw.Embedding(spec.params_size),
         spec=spec,
         num_tasks=env.num_tasks,

@@ -62,17 +62,21 @@ class QNetwork(nn.Module):
 
 
 class Inference(nn.Module):
-    """q(z|a, s^H): segment [..., H+1, obs] and action -> embedding params."""
+    """q(z|a, s^H): segment [..., H+1, obs] and action -> embedding params.
+
+    use_action False: q(z|s^H), the states alone (the paper's Fig. 1 reading)."""
 
     hidden: Sequence[int]
     params_size: int
+    use_action: bool = True
 
     @nn.compact
     def __call__(self, segment, action):
         if self.params_size == 0:  # taskid / none baselines: nothing to infer
             return jnp.zeros(action.shape[:-1] + (0,))
         flat = segment.reshape(segment.shape[:-2] + (-1,))
-        return MLP(self.hidden, self.params_size)(jnp.concatenate([flat, action], -1))
+        x = jnp.concatenate([flat, action], -1) if self.use_action else flat
+        return MLP(self.hidden, self.params_size)(x)
 
 
 class Embedding(nn.Module):

@@ -76,6 +76,7 @@ def run_sweep(path: str | Path, write: bool = True, verbose: bool = True, run_di
     env = envs.make(base.task)
     learner = make_train_step(base, env)
     configs = [from_dict(p, base) for p in points]
+    points = [{k: getattr(c, k) for k in p} for p, c in zip(points, configs)]  # typed ("3e-5" in YAML is a string)
     hps = jax.tree.map(lambda *xs: jnp.stack(xs), *[hparams_from(c) for c in configs])
     keys = jnp.stack([jax.random.PRNGKey(c.seed) for c in configs])
     states = jax.jit(jax.vmap(learner.init))(keys, hps)
