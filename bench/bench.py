@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import inspect
 import json
 import math
 import os
@@ -334,13 +335,16 @@ def bench_config(task: str, E: int, B: int, U: int, C: int, **extra):
                   replay_capacity=replay_capacity(E), **extra)
 
 
-def run_learner(cfg, env, out: Out, rec: dict, measure_s: float, deadline: float, gate: str = "mask") -> None:
-    """Build, AOT-compile and time `Learner.step` (one chunk) for `cfg` on `env`; fills `rec`."""
+def run_learner(cfg, env, out: Out, rec: dict, measure_s: float, deadline: float, gate: str | None = None) -> None:
+    """Build, AOT-compile and time `Learner.step` (one chunk) for `cfg` on `env`; fills `rec`.
+
+    gate: None = the learner's default (what a user's run gets); the ablation passes both."""
     jax = _jax()
     from skill_mjx.learner import hparams_from, make_train_step
 
     t_build = time.perf_counter()
-    learner = make_train_step(cfg, env, gate=gate)
+    learner = make_train_step(cfg, env, **({} if gate is None else {"gate": gate}))
+    rec.setdefault("gate", gate or inspect.signature(make_train_step).parameters["gate"].default)
     ts = learner.init(jax.random.PRNGKey(cfg.seed), hparams_from(cfg))
     jax.block_until_ready(ts)
     rec["init_s"] = time.perf_counter() - t_build
