@@ -231,7 +231,7 @@ CORRUPTIONS = {
     "garbled metadata": (lambda run: (ck.checkpoint_dir(run) / "120" / "meta.json").write_text('{"format_vers'),
                          r"has unreadable metadata \(meta\.json: .*\)"),
     "metadata fields": (lambda run: _edit_meta(run, leaves="oops"), r"has malformed metadata \(meta\.json lacks a valid leaves\)"),
-    "wrong format version": (lambda run: _edit_meta(run, format_version=99), "has format version 99; this code reads version 2"),
+    "wrong format version": (lambda run: _edit_meta(run, format_version=99), f"has format version 99; this code reads version {ck.FORMAT_VERSION}"),
     "leaf checksum": (lambda run: _edit_meta(run, checksum="sha256:" + "0" * 64), r"is corrupt \(checksum mismatch\)"),
 }
 

@@ -202,7 +202,7 @@ CORRUPTIONS = [  # (damage, what the one-line warning must say), applied to the 
     (_truncate, r"is corrupt \(array file arrays/\S+ is \d+ bytes, \d+ were written\)"),
     (_flip, r"is corrupt \(array file arrays/\S+ fails its checksum\)"),
     (lambda run, step: _largest_array_file(run, step).unlink(), r"is corrupt \(array file arrays/\S+ is missing\)"),
-    (lambda run, step: _edit_meta(run, step, format_version=99), r"has format version 99; this code reads version 2"),
+    (lambda run, step: _edit_meta(run, step, format_version=99), rf"has format version 99; this code reads version {checkpoint.FORMAT_VERSION}"),
     (_other_architecture, re.escape("was trained with policy_hidden=[64, 64], config has [32, 32]")),
 ]
 

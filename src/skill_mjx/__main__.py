@@ -1,8 +1,13 @@
 import os
 import sys
 
-import skill_mjx.train  # noqa: F401  (the module, for the flag below)
-from skill_mjx.cli import main
+from skill_mjx.cli import main, start_processes
+
+started = start_processes(sys.argv[1:])  # jax.distributed, when asked for: before anything uses JAX
+if started is not None:
+    sys.exit(started)
+
+import skill_mjx.train  # noqa: E402,F401  (the module, for the flag below)
 
 sys.modules["skill_mjx.train"].OWNS_STDERR = True  # this process's stderr is ours (see train._quiet_abandoned_writes)
 rc = main()

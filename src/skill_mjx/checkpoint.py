@@ -202,12 +202,23 @@ def save(run_dir: str | os.PathLike, step: int, state, config: Config, extra: di
     return ckdir / str(int(step))
 
 
+def _checkpointer() -> ocp.Checkpointer:
+    """Orbax's checkpointer for this process alone: in a run over several processes (`jax.distributed`)
+    process 0 writes host arrays by itself and each process reads them by itself, so orbax must not
+    wait for the other processes (its default)."""
+    if jax.process_count() == 1:
+        return ocp.PyTreeCheckpointer()
+    me = jax.process_index()
+    alone = ocp.options.MultiprocessingOptions(primary_host=me, active_processes={me})
+    return ocp.Checkpointer(ocp.PyTreeCheckpointHandler(multiprocessing_options=alone), multiprocessing_options=alone)
+
+
 def _write_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
     """Orbax writes `arrays` (a flat dict; orbax refuses zero-size arrays) to `path`."""
     if not arrays:
         path.mkdir()
         return
-    ckptr = ocp.PyTreeCheckpointer()
+    ckptr = _checkpointer()
     try:
         ckptr.save(path, args=ocp.args.PyTreeSave(arrays))
     finally:
@@ -314,7 +325,7 @@ def _read_leaves(path: Path, meta: dict) -> list[np.ndarray]:
     names = {f"leaf{i}" for i, (shape, _) in enumerate(specs) if int(np.prod(shape))}
     arrays: dict = {}
     if names:
-        ckptr = ocp.PyTreeCheckpointer()
+        ckptr = _checkpointer()
         try:
             restore_args = {n: ocp.RestoreArgs(restore_type=np.ndarray) for n in names}
             arrays = ckptr.restore(path / _ARRAYS, args=ocp.args.PyTreeRestore(restore_args=restore_args))
@@ -393,12 +404,20 @@ def restore(run_dir: str | os.PathLike, target, config: Config, step: int | None
 
     `target` is a pytree of arrays or `jax.ShapeDtypeStruct`s (e.g. from `jax.eval_shape`);
     leaves come back as numpy arrays where the target leaf is one, else as jax arrays on the
-    target leaf's sharding (default device if it has none).
+    target leaf's sharding (default device if it has none; a sharding over several processes
+    takes each process's own shards).
     Raises `IncompatibleCheckpointError` on a signature or structure mismatch and
     `CheckpointError` when the checkpoint is missing, unreadable or corrupt.
     """
     _, meta, leaves = _newest_valid(run_dir, config, target, step)
     flat, treedef = jax.tree_util.tree_flatten(target)
-    out = [x if isinstance(t, np.ndarray) else jax.device_put(x, getattr(t, "sharding", None))
-           for x, t in zip(leaves, flat)]
+    out = [x if isinstance(t, np.ndarray) else _place(x, getattr(t, "sharding", None)) for x, t in zip(leaves, flat)]
     return jax.tree_util.tree_unflatten(treedef, out), meta
+
+
+def _place(x: np.ndarray, sharding):
+    """`x` on `sharding`; one that spans several processes' devices gets from each process only the
+    shards of its own devices (every process has read the whole checkpoint)."""
+    if sharding is not None and not sharding.is_fully_addressable:
+        return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+    return jax.device_put(x, sharding)

@@ -7,6 +7,11 @@
 Bad input (unknown keys or tasks, wrong types or ranges, missing files, a
 checkpoint that does not fit) ends in one line on stderr and exit status 2,
 with nothing written.
+
+`python -m skill_mjx pretrain` over several processes (hosts): set
+SKILL_MJX_COORDINATOR, SKILL_MJX_NUM_PROCESSES and SKILL_MJX_PROCESS_ID (or
+SKILL_MJX_DISTRIBUTED=1 under SLURM / Open MPI) and run one process per host
+(`start_processes`, `skill_mjx.distributed`).
 """
 
 from __future__ import annotations
@@ -39,8 +44,26 @@ def _latest_run(run_root: Path, task: str) -> Path:
     return runs[-1]
 
 
+def start_processes(argv: list[str]) -> int | None:
+    """`jax.distributed.initialize()` when the environment asks for a run over several processes
+    (see `skill_mjx.distributed`); call it before anything uses JAX. None to go on; 2 after a
+    one-line error (a bad value, or a command other than pretrain)."""
+    from skill_mjx import distributed
+
+    command = argv[0] if argv else None
+    try:
+        if command in ("transfer", "sweep") and distributed.requested():
+            raise ConfigError(f"only pretrain runs over several processes; unset the SKILL_MJX_* variables for {command}")
+        if command == "pretrain":
+            distributed.initialize()
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return None
+
+
 def cmd_pretrain(args) -> int:
-    from skill_mjx import envs
+    from skill_mjx import distributed, envs
     from skill_mjx.train import read_run_config, train, write_run_config
 
     if args.resume:
@@ -54,13 +77,15 @@ def cmd_pretrain(args) -> int:
         if frozen:
             raise ConfigError(f"cannot change {', '.join(frozen)} when resuming; only {', '.join(sorted(RESUME_MAY_CHANGE))}")
         cfg = from_dict(changes, cfg)
-        write_run_config(run_dir, cfg)
+        if distributed.is_writer():  # process 0 of a run over several processes
+            write_run_config(run_dir, cfg)
         result = train(cfg, run_dir=run_dir, resume=True)
     else:
         cfg = _config_for(args.task, args.config, args.overrides)
         cfg = cfg.replace(task=envs.resolve(cfg.task))  # a family name means its pretraining task
         result = train(cfg)
-    print(f"run folder: {result.run_dir}")
+    if distributed.is_writer():
+        print(f"run folder: {result.run_dir}")
     return 0
 
 

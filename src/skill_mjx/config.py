@@ -36,7 +36,7 @@ class Config:
     z_period: int = 0  # steps z is held; 0 = the whole episode
     # acting
     num_envs: int = 16
-    devices: int = 1  # data-parallel shards, one per device (skill_mjx.parallel); 0 = all local devices
+    devices: int = 1  # data-parallel shards, one per device (skill_mjx.parallel); 0 = all (of all processes)
     episode_length: int = 0  # 0 = the task's own
     # replay and learning (Table 1: buffer 1e5, minibatch 32, γ 0.99, Adam 1e-4)
     replay_capacity: int = 100_000

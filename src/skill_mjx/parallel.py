@@ -15,6 +15,11 @@ holding S/D shards (vmapped inside, collectives over both axes). The
 test (tests/test_parallel.py) runs 4 shards on 1 device and on 4 forced
 host devices and compares them.
 
+Over several processes (`jax.distributed`, skill_mjx.distributed) the mesh
+spans every process's devices and each process runs the shards of its own
+devices; `local`, `unshard` and `gather` read such arrays on the host
+(tests/test_multihost.py: 2 processes of 2 devices against 4 shards on 1).
+
     sharded = make_sharded_train_step(config, env, shards=4, devices=jax.devices())
     state = sharded.init(jax.random.PRNGKey(0), hparams_from(config))
     state, metrics = sharded.step(state)
@@ -23,6 +28,7 @@ host devices and compares them.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, Callable
 
 import jax
@@ -77,9 +83,35 @@ class ShardedLearner:
         return self.learner.nets
 
 
+def local(x):
+    """`x` readable on this process: an array that spans other processes' devices (a run over
+    several processes) becomes its first shard on this process's devices; others stay as they are."""
+    if isinstance(x, jax.Array) and not x.is_fully_addressable:
+        return x.addressable_shards[0].data
+    return x
+
+
 def unshard(tree):
-    """Shard 0 of a sharded tree (params, targets and optimizer states are the same on every shard)."""
-    return jax.tree.map(lambda x: x[0], tree)
+    """Shard 0 of a sharded tree (params, targets and optimizer states are the same on every shard).
+
+    Over several processes: this process's first shard (the same values), on its own device."""
+    return jax.tree.map(lambda x: local(x)[0], tree)
+
+
+@functools.lru_cache(maxsize=None)
+def _replicate(mesh: Mesh):
+    return jax.jit(lambda tree: tree, out_shardings=NamedSharding(mesh, P()))
+
+
+def gather(tree):
+    """Every shard of a sharded tree on the host (numpy), on every process.
+
+    Over several processes a collective (all must call it): the tree is copied whole onto every
+    device for a moment (the config's totals, which a one-device run holds on its one device)."""
+    leaves = jax.tree.leaves(tree)
+    if all(x.is_fully_addressable for x in leaves):
+        return jax.device_get(tree)
+    return jax.device_get(_replicate(leaves[0].sharding.mesh)(tree))
 
 
 def make_sharded_train_step(config: Config, env, shards: int, devices=None, donate: bool = True) -> ShardedLearner:
@@ -110,8 +142,11 @@ def make_sharded_train_step(config: Config, env, shards: int, devices=None, dona
         return state, jax.tree.map(lambda x: x[0], metrics)
 
     sharding = NamedSharding(mesh, spec)
+    # Over several processes the metrics are replicated on every device, so each process reads them.
+    spans_processes = len({d.process_index for d in devices}) > 1
+    outs = {"out_shardings": (sharding, NamedSharding(mesh, P()))} if spans_processes else {}
     return ShardedLearner(
         config=config, shards=shards, devices=devices, learner=learner,
         init=jax.jit(init_all, out_shardings=sharding),
-        step=jax.jit(step, donate_argnums=(0,) if donate else ()),
+        step=jax.jit(step, donate_argnums=(0,) if donate else (), **outs),
     )

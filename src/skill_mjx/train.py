@@ -29,12 +29,12 @@ import jax
 import numpy as np
 import yaml
 
-from skill_mjx import checkpoint, envs, tblog
+from skill_mjx import checkpoint, distributed, envs, tblog
 from skill_mjx.config import Config, ConfigError, from_dict, read_file
 from skill_mjx.evaluation import make_evaluator
 from skill_mjx.learner import Learner, TrainState, hparams_from, make_train_step
 from skill_mjx.metrics import MetricsWriter, Progress, to_python
-from skill_mjx.parallel import unshard
+from skill_mjx.parallel import gather, local, unshard
 
 
 @dataclasses.dataclass
@@ -239,17 +239,24 @@ def read_run_config(run_dir: str | Path) -> Config:
 
 def build_learner(config: Config, env, donate: bool = True, devices=None):
     """(config with ``devices`` resolved, learner): one device, or `skill_mjx.parallel` over
-    ``config.devices`` devices (0 = all local ones; `devices` picks them explicitly)."""
+    ``config.devices`` devices (0 = all; `devices` picks them explicitly).
+
+    Over several processes (`jax.distributed`) "all" are every process's devices, and a run must
+    use all of them (``devices: 0``): each process steps the shards on its own devices."""
+    processes = jax.process_count()
+    if processes > 1 and devices is None and config.devices not in (0, len(jax.devices())):
+        raise ConfigError(f"devices={config.devices} in a run of {processes} processes; use devices: 0 "
+                          f"(DEVICES=all: the {len(jax.devices())} devices of all processes)")
     if config.devices == 1 and devices is None:
         return config, make_train_step(config, env, donate=donate)
     from skill_mjx.parallel import make_sharded_train_step
 
-    local = jax.devices()
-    want = config.devices or len(local)
+    visible = jax.devices()
+    want = config.devices or len(visible)
     if devices is None:
-        if want > len(local):
-            raise ConfigError(f"devices={want} but only {len(local)} {local[0].platform} device(s) are visible")
-        devices = local[:want]
+        if want > len(visible):
+            raise ConfigError(f"devices={want} but only {len(visible)} {visible[0].platform} device(s) are visible")
+        devices = visible[:want]
     config = config.replace(devices=want)
     if want == 1:  # devices=0 on a one-device machine
         return config, make_train_step(config, env, donate=donate)
@@ -268,7 +275,7 @@ def restore_run(run_dir: str | Path, step: int | None = None, env=None, donate: 
     """
     cfg = read_run_config(run_dir)
     env = envs.make(cfg.task) if env is None else env
-    _, learner = build_learner(cfg, env, donate=donate, devices=jax.devices()[:1] if cfg.devices > 1 else None)
+    _, learner = build_learner(cfg, env, donate=donate, devices=jax.local_devices()[:1] if cfg.devices > 1 else None)
     target = jax.eval_shape(lambda: learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))
     state, _ = checkpoint.restore(run_dir, target, cfg, step=step)
     if cfg.devices > 1:
@@ -331,9 +338,15 @@ def train(
     env: the task to train on (default: the registered ``config.task``).
     run_dir + resume: continue that run from its newest valid checkpoint.
     Everything that can fail on bad input fails before a run folder is created.
+
+    Over several processes (`jax.distributed`) every process runs this loop on its own shards;
+    process 0 alone creates the run folder, writes metrics and checkpoints, evaluates and prints
+    (resuming, every process reads the checkpoint: the run folder must be on a shared file system).
     """
     env = env if env is not None else envs.make(config.task)
     config, learner = build_learner(config, env)
+    multi, lead = distributed.process_count() > 1, distributed.is_writer()
+    writes, verbose = write and lead, verbose and lead
     one = unshard if config.devices > 1 else (lambda x: x)  # noqa: E731  (params are the same on every shard)
     episode_length = config.episode_length or env.episode_length
     evaluate = jax.jit(make_evaluator(learner.nets, env, episode_length, config.eval_episodes, config.eval_samples))
@@ -342,16 +355,27 @@ def train(
     if resume:
         run_dir = Path(run_dir)
         if checkpoint.list_checkpoints(run_dir):
-            state, meta = checkpoint.restore(run_dir, jax.eval_shape(lambda: state), config)
+            on = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), state)
+            state, meta = checkpoint.restore(run_dir, on, config)  # on the state's devices (all processes' shards)
             start_chunk = int(meta["extra"]["chunk"])
             if verbose:
                 print(f"resuming {run_dir} from checkpoint {meta['step']} (chunk {start_chunk})", flush=True)
-        history = _cut_jsonl(run_dir / "metrics.jsonl", start_chunk)
-        evals = _cut_jsonl(run_dir / "eval.jsonl", int(meta["extra"]["evals"]) if start_chunk else 0)
-    elif write:
+        if writes:
+            history = _cut_jsonl(run_dir / "metrics.jsonl", start_chunk)
+            evals = _cut_jsonl(run_dir / "eval.jsonl", int(meta["extra"]["evals"]) if start_chunk else 0)
+    elif write and not multi:
         run_dir = make_run_dir(config) if run_dir is None else Path(run_dir)
-    writer = MetricsWriter(run_dir) if write else None
-    eval_writer = MetricsWriter(run_dir, "eval") if write else None
+    elif write:  # process 0 makes the folder; the others learn whether it could
+        made = None
+        if lead:
+            try:
+                run_dir = make_run_dir(config) if run_dir is None else Path(run_dir)
+            except ConfigError as e:
+                made = e
+        if distributed.any_process(made is not None):
+            raise made or ConfigError("process 0 could not create the run folder (its error says why)")
+    writer = MetricsWriter(run_dir) if writes else None
+    eval_writer = MetricsWriter(run_dir, "eval") if writes else None
     writer, eval_writer = tblog.with_tensorboard(writer, eval_writer, env.task_names)  # + TensorBoard event files
 
     # env steps of the underlying task per chunk (a transfer macro step is z_period task steps)
@@ -366,6 +390,21 @@ def train(
     def save(chunk: int):
         if not write:
             return
+        if not multi:
+            return write_checkpoint(chunk, state)
+        # several processes: every one gathers all shards to its host (a collective), process 0
+        # writes them, and all learn whether it could
+        tree, error = gather(state), None
+        if lead:
+            try:
+                write_checkpoint(chunk, tree)
+            except CheckpointSaveError as e:
+                error = e
+        if distributed.any_process(error is not None):
+            raise error or CheckpointSaveError(f"process 0 could not save checkpoint {chunk * per_chunk} "
+                                               f"(its error says why); training stopped after chunk {chunk}")
+
+    def write_checkpoint(chunk: int, state):
         absl_logger = logging.getLogger("absl")  # orbax logs its own traceback of a failed write
         level = absl_logger.level
         absl_logger.setLevel(logging.CRITICAL)
@@ -399,7 +438,7 @@ def train(
             steps = (c + 1) * per_chunk
             record = to_python({
                 "env_steps": steps,
-                "updates": int(np.asarray(state.updates).reshape(-1)[0]),
+                "updates": int(np.asarray(local(state.updates)).reshape(-1)[0]),
                 "chunk_seconds": dt,
                 "env_steps_per_s": per_chunk / dt,
                 "return": per_task(m["return_sum"], m["episodes"]),
@@ -409,7 +448,7 @@ def train(
             history.append(record)
             if writer:
                 writer.write(record)
-            if (c + 1) % eval_period == 0 or c + 1 == n_chunks:
+            if lead and ((c + 1) % eval_period == 0 or c + 1 == n_chunks):
                 ev = jax.device_get(evaluate(one(state.params), one(state.norm), eval_key))
                 ev_record = to_python({"env_steps": steps, "success": ev["success"], "return": ev["return"]})
                 evals.append(ev_record)
@@ -419,12 +458,14 @@ def train(
             if verbose:
                 progress.report(steps, record["env_steps_per_s"] if c > start_chunk else None, record["return"],
                                 record["success"], last_eval)
-            if (c + 1) % ckpt_period == 0 or c + 1 == n_chunks or stop.signal is not None:
+            stopping = distributed.any_process(stop.signal is not None)  # all processes stop after the same chunk
+            if (c + 1) % ckpt_period == 0 or c + 1 == n_chunks or stopping:
                 save(c + 1)
-            if stop.signal is not None:
+            if stopping:
                 interrupted = True
                 if verbose:
-                    print(f"stopped by signal {stop.signal} after chunk {c + 1}; checkpoint saved", flush=True)
+                    by = f"signal {stop.signal}" if stop.signal is not None else "a signal to another process"
+                    print(f"stopped by {by} after chunk {c + 1}; checkpoint saved", flush=True)
                 break
     return RunResult(learner, state, history, evals, run_dir, interrupted)
 

@@ -109,8 +109,9 @@ def family_scene(family: str) -> Scene:
     mj_data = mujoco.MjData(mj_model)
     mj_data.qpos[: len(HOME_QPOS)] = HOME_QPOS
     mujoco.mj_forward(mj_model, mj_data)
-    model = mjx.put_model(mj_model, impl="jax")
-    data0 = mjx.put_data(mj_model, mj_data, impl="jax")
+    device = jax.local_devices()[0]  # MJX's default is jax.devices()[0]: another process's in a multi-process run
+    model = mjx.put_model(mj_model, impl="jax", device=device)
+    data0 = mjx.put_data(mj_model, mj_data, impl="jax", device=device)
     return Scene(mj_model, model, data0, fam(mj_model))
 
 

@@ -65,7 +65,8 @@ class PointMass:
         self.num_tasks = len(spec.goals)
         self.episode_length = spec.episode_length
         self.mj_model = load_model("pointmass.xml")
-        self.model = mjx.put_model(self.mj_model)
+        # on this process's device (MJX's default, jax.devices()[0], is process 0's in a multi-process run)
+        self.model = mjx.put_model(self.mj_model, device=jax.local_devices()[0])
         n_max = max(len(g) for g in spec.goals)
         goals = np.zeros((self.num_tasks, n_max, 2), np.float32)
         mask = np.zeros((self.num_tasks, n_max), np.float32)
