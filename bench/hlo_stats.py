@@ -76,35 +76,64 @@ def _trip(rest: str):
     return int(m.group(1)) if m else None
 
 
-def launches(comps, name: str, loops: list, depth: int = 0, seen=None) -> float:
-    """Launches of one execution of computation `name`, loops expanded (unknown trips count once)."""
+def _label(op: str, rest: str) -> str:
+    """A launch's kind: the opcode, a fusion's kind, a custom call's target."""
+    if op == "fusion":
+        m = re.search(r"kind=(k\w+)", rest)
+        return f"fusion:{m.group(1)}" if m else "fusion"
+    if op == "custom-call":
+        m = re.search(r'custom_call_target="([^"]+)"', rest)
+        return f"custom-call:{m.group(1)}" if m else "custom-call"
+    return op
+
+
+def launches(comps, name: str, loops: list, depth: int = 0, seen=None, ops=None, weight: float = 1.0) -> float:
+    """Launches of one execution of computation `name`, loops expanded (unknown trips count once).
+
+    ops: a dict that, when given, accumulates launches by kind (`_label`), weighted by trip counts."""
     total = 0.0
+
+    def count(label):
+        if ops is not None:
+            ops[label] = ops.get(label, 0.0) + weight
+
     for op, rest in comps.get(name, []):
         if op in BOOKKEEPING:
             continue
         if op == "while" and _is_threefry(rest):  # the CPU backend lowers threefry as a rolled loop; GPUs fuse it
             total += 1
+            count("threefry")
         elif op == "while":
             body, cond = _called(rest, "body")[0], _called(rest, "condition")[0]
             n = _trip(rest)
-            per = launches(comps, body, loops, depth + 1) + launches(comps, cond, loops, depth + 1) + 1  # +1: the read-back
+            inner = weight * (n or 1)
+            per = (launches(comps, body, loops, depth + 1, ops=ops, weight=inner)
+                   + launches(comps, cond, loops, depth + 1, ops=ops, weight=inner) + 1)  # +1: the read-back
+            if ops is not None:
+                ops["while read-back"] = ops.get("while read-back", 0.0) + inner
             loops.append({"depth": depth, "trip_count": n, "launches_per_trip": per})
             total += per * (n or 1)
         elif op == "conditional":
             branches = _called(rest, "branch_computations") or _called(rest, "true_computation") + _called(rest, "false_computation")
-            total += 1 + max((launches(comps, b, loops, depth + 1) for b in branches), default=0)
+            costs = [(launches(comps, b, loops, depth + 1), b) for b in branches]
+            total += 1 + max((c for c, _ in costs), default=0)
+            count("conditional")
+            if ops is not None and costs:  # the dearest branch, as counted above
+                launches(comps, max(costs)[1], [], depth + 1, ops=ops, weight=weight)
             loops.append({"depth": depth, "conditional": len(branches)})
         elif op == "call":
-            total += sum(launches(comps, c, loops, depth) for c in _called(rest, "to_apply"))
+            total += sum(launches(comps, c, loops, depth, ops=ops, weight=weight) for c in _called(rest, "to_apply"))
         else:
             total += 1
+            count(_label(op, rest))
     return total
 
 
 def chunk_stats(text: str) -> dict:
     entry, comps = parse(text)
     loops: list = []
-    total = launches(comps, entry, loops)
+    ops: dict = {}
+    total = launches(comps, entry, loops, ops=ops)
     outer = [lp for lp in loops if lp.get("depth") == 0 and "trip_count" in lp]
     main = max(outer, key=lambda lp: (lp["trip_count"] or 0) * lp["launches_per_trip"]) if outer else None
     inner = [lp for lp in loops if lp.get("depth", 0) >= 1]
@@ -114,6 +143,7 @@ def chunk_stats(text: str) -> dict:
         "launches_per_iteration": main["launches_per_trip"] if main else None,
         "while_loops": sum("trip_count" in lp for lp in loops),
         "conditionals": sum("conditional" in lp for lp in loops),
+        "launches_by_kind_per_chunk": dict(sorted(((k, round(v)) for k, v in ops.items()), key=lambda kv: -kv[1])),
         "inner_loops": sorted(((lp.get("trip_count"), round(lp.get("launches_per_trip", 0))) for lp in inner if "trip_count" in lp),
                               key=lambda x: -(x[0] or 1) * x[1]),
     }

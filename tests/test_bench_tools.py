@@ -25,6 +25,9 @@ def test_loop_found_with_its_trip_count_and_launches_expanded():
     per_trip = stats["launches_per_iteration"]
     assert per_trip >= 2  # at least the dot and the read-back of the loop condition
     assert stats["launches_per_chunk"] >= 7 * per_trip
+    by_kind = stats["launches_by_kind_per_chunk"]  # the same launches, by kind, loops expanded
+    assert abs(sum(by_kind.values()) - stats["launches_per_chunk"]) <= len(by_kind)  # per-kind rounding
+    assert by_kind["while read-back"] == 7
 
 
 def test_threefry_loops_are_not_counted_as_loops():
