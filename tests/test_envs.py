@@ -35,6 +35,17 @@ def test_reset_and_step_shapes_and_finite(wrapped):
     assert set(np.asarray(s.info["task"]).tolist()) <= set(range(env.num_tasks))
 
 
+def test_wrapped_reset_passes_the_task():
+    """The env contract's reset(key, task) through wrap and VmapEnv: one id for all, or one per env."""
+    venv = envs.VmapEnv(envs.wrap(envs.make("pointmass-leftright")), N_ENVS)
+    reset = jax.jit(venv.reset)
+    np.testing.assert_array_equal(reset(jax.random.PRNGKey(0), 1).info["task"], [1] * N_ENVS)
+    per_env = jnp.array([0, 1, 1, 0])
+    np.testing.assert_array_equal(reset(jax.random.PRNGKey(0), per_env).info["task"], per_env)
+    drawn = np.concatenate([np.asarray(venv.reset(jax.random.PRNGKey(i)).info["task"]) for i in range(4)])
+    assert set(drawn.tolist()) == {0, 1}  # without a task the env draws one
+
+
 def test_episode_limit_truncates_and_auto_reset_keeps_last_obs(wrapped):
     env, reset, step = wrapped
     s = reset(jax.random.PRNGKey(0))

@@ -39,9 +39,11 @@ class Wrapped:
     def __getattr__(self, item):  # expose task-specific helpers (e.g. success thresholds)
         return getattr(self.env, item)
 
-    def reset(self, key: jax.Array) -> State:
+    def reset(self, key: jax.Array, task: jax.Array | None = None) -> State:
+        """A fresh episode; `task` (an int id) picks the task, None lets the env draw one.
+        Later auto-resets draw their task at random, as the env's ``reset(key)`` does."""
         key, reset_key = jax.random.split(key)
-        state = self.env.reset(reset_key)
+        state = self.env.reset(reset_key) if task is None else self.env.reset(reset_key, task)
         zero = jnp.zeros((), jnp.float32)
         info = dict(state.info)
         info.update(
@@ -116,8 +118,13 @@ class VmapEnv:
     def __getattr__(self, item):
         return getattr(self.env, item)
 
-    def reset(self, key: jax.Array) -> State:
-        return jax.vmap(self.env.reset)(jax.random.split(key, self.num_envs))
+    def reset(self, key: jax.Array, task: jax.Array | None = None) -> State:
+        """`num_envs` fresh episodes; `task`: one id for all envs, or one per env ([num_envs])."""
+        keys = jax.random.split(key, self.num_envs)
+        if task is None:
+            return jax.vmap(self.env.reset)(keys)
+        task = jnp.broadcast_to(jnp.asarray(task, jnp.int32), (self.num_envs,))
+        return jax.vmap(self.env.reset)(keys, task)
 
     def step(self, state: State, action: jax.Array) -> State:
         return jax.vmap(self.env.step)(state, action)
