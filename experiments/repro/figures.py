@@ -44,7 +44,7 @@ def trajectories(results: dict, name: str, npz: Path, out: Path, tag: str) -> Pa
         a3 = f" α3={p['alpha3']}" if "alpha3" in p else ""
         a1 = f"α1={p['alpha1']:g} " if "alpha1" in p else ""
         lr = f" lr_z={p['lr_embedding']:g}" if "lr_embedding" in p else ""
-        ax.set_title(f"{a1}α2={p['alpha2']}{a3}{lr} seed {p['seed']}\n{p['n_goals_reached']} goal(s)", fontsize=8)
+        ax.set_title(f"{a1}α2={p['alpha2']}{a3}\n{lr.strip()} seed {p['seed']}: {p['n_goals_reached']} goal(s)", fontsize=8)
     fig.suptitle(f"{name}: 100 embedding samples per task,\nmean actions ({tag})", fontsize=9)
     return save_figure(fig, out / f"{name}-{tag}.png", dpi=110)
 
