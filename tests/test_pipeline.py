@@ -162,3 +162,16 @@ def test_sweep_grid_override_replaces_and_adds_axes(tmp_path):
         load_sweep(sweep, {"num_envs": [4]})
     with pytest.raises(ConfigError, match="alpha1 must be >= 0"):
         load_sweep(sweep, {"alpha1": [-1.0]})
+
+
+def test_ctrl_c_outside_the_training_loop_is_one_line(monkeypatch, capsys, tmp_path):
+    """Ctrl-C while the run is being set up (before the loop's signal handler): exit 130, one line."""
+    from skill_mjx import cli as cli_mod, envs
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(envs, "make", interrupted)
+    rc = cli_mod.main(["pretrain", "--task", "pointmass", f"run_dir={tmp_path}"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 130 and len(err) == 1 and err[0].startswith("interrupted: pretrain stopped"), err

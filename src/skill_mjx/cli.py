@@ -148,6 +148,10 @@ def main(argv: list[str] | None = None) -> int:
         except (ConfigError, UnknownTaskError, CheckpointError, UnsafeSceneError, OSError) as e:  # OSError: e.g. a full disk
             print(f"error: {e}", file=sys.stderr)
             return 2
+        except KeyboardInterrupt:  # Ctrl-C outside the training loop (the loop itself saves and exits 0)
+            print(f"interrupted: {args.command} stopped outside its training loop; "
+                  "checkpoints already in the run folder are intact", file=sys.stderr)
+            return 130
 
 
 if __name__ == "__main__":
