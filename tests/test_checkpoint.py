@@ -96,6 +96,13 @@ def test_keep_only_newest(world, tmp_path):
     assert_same(ck.restore(tmp_path, world["target"], world["cfg"])[0], world["ts2"])
 
 
+def test_relative_run_folder(world, tmp_path, monkeypatch):
+    """A run folder given relative to the working directory (the default `runs/...`) saves and restores."""
+    monkeypatch.chdir(tmp_path)
+    ck.save("runs/rel", 10, world["ts1"], world["cfg"])
+    assert_same(ck.restore("runs/rel", world["target"], world["cfg"])[0], world["ts1"])
+
+
 def test_no_checkpoints(world, tmp_path):
     assert ck.list_checkpoints(tmp_path) == [] and ck.latest_valid(tmp_path) is None
     with pytest.raises(CheckpointError, match="no checkpoints in"):

@@ -220,7 +220,7 @@ def _write_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
         return
     ckptr = _checkpointer()
     try:
-        ckptr.save(path, args=ocp.args.PyTreeSave(arrays))
+        ckptr.save(Path(path).absolute(), args=ocp.args.PyTreeSave(arrays))  # orbax wants absolute paths
     finally:
         ckptr.close()
 
@@ -328,7 +328,7 @@ def _read_leaves(path: Path, meta: dict) -> list[np.ndarray]:
         ckptr = _checkpointer()
         try:
             restore_args = {n: ocp.RestoreArgs(restore_type=np.ndarray) for n in names}
-            arrays = ckptr.restore(path / _ARRAYS, args=ocp.args.PyTreeRestore(restore_args=restore_args))
+            arrays = ckptr.restore((path / _ARRAYS).absolute(), args=ocp.args.PyTreeRestore(restore_args=restore_args))
         except Exception as e:  # orbax/tensorstore raise many types; the first line names the problem
             first = (str(e).strip().splitlines() or [type(e).__name__])[0][:300]
             raise _Bad(f"is unreadable ({type(e).__name__}: {first})") from e
