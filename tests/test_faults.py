@@ -752,6 +752,10 @@ def test_closed_loop_echoes_are_dropped_and_everything_else_kept():
              '  File "/usr/lib/python3.11/asyncio/base_events.py", line 519, in _check_closed\n'
              "warning: kept\n")
     assert _without_echo_fragments(mixed) == "warning: kept\n"
+    # the exception's name and its ": " split apart by another thread's piece (seen in a full-disk run)
+    split = ("RuntimeErrorTraceback (most recent call last):\n    self._check_closed(): \n"
+             "RuntimeError    raise RuntimeError('Event loop is closed')\n: Event loop is closed\nerror: kept: yes\n")
+    assert _without_echo_fragments(split) == "error: kept: yes\n"
 
 
 def test_echo_filter_assembles_lines_per_thread():
@@ -764,10 +768,21 @@ def test_echo_filter_assembles_lines_per_thread():
     sink = io.StringIO()
     f = _EchoFilter(sink)
 
+    import queue
+
+    todo, done = queue.Queue(), queue.Queue()
+
+    def writer():  # ONE other thread (as orbax's writer), writing its pieces when told
+        while (text := todo.get()) is not None:
+            f.write(text)
+            done.put(None)
+
+    t = threading.Thread(target=writer)
+    t.start()
+
     def other(text):
-        t = threading.Thread(target=f.write, args=(text,))
-        t.start()
-        t.join()
+        todo.put(text)
+        done.get()
 
     f.write("error: could not save")
     other("RuntimeError")
@@ -775,4 +790,12 @@ def test_echo_filter_assembles_lines_per_thread():
     other(": Event loop is closed\n")
     other("    self._check_closed()\n")
     f.write("warning: kept\n")
+    todo.put(None)
+    t.join()
     assert sink.getvalue() == "error: could not save checkpoint 400\nwarning: kept\n"
+    # another thread's unfinished piece is never glued to this one's (a finished thread's ident is reused)
+    other_thread = threading.Thread(target=f.write, args=("RuntimeError",))
+    other_thread.start()
+    other_thread.join()
+    f.write("kept whole\n")
+    assert sink.getvalue().endswith("warning: kept\nkept whole\n")

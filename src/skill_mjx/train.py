@@ -65,12 +65,13 @@ _FD2_SILENCED = False  # fd 2 points at /dev/null, sys.stderr at a filtered dup 
 _ECHO_FRAGMENTS = re.compile(
     r"Traceback \(most recent call last\):|File \"[^\"]*asyncio[/\\]base_events\.py\", line \d+, in "
     r"(?:call_soon_threadsafe|_check_closed)|self\._check_closed\(\)|raise RuntimeError\('Event loop is closed'\)|"
-    r"RuntimeError:|Event loop is closed")
+    r"RuntimeError|Event loop is closed")
 
 
 def _echo_only(line: str) -> bool:
-    """A line made only of pieces of the closed-loop echoes (they arrive interleaved mid-line)."""
-    return not _ECHO_FRAGMENTS.sub("", line).strip()
+    """A line made only of pieces of the closed-loop echoes (they arrive interleaved mid-line, so
+    "RuntimeError" and its ": " may be split apart: what is left may be colons and blanks)."""
+    return not _ECHO_FRAGMENTS.sub("", line).replace(":", "").strip()
 
 
 def _without_closed_loop_echoes(text: str) -> str:
