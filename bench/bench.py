@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import inspect
 import json
 import math
 import os
@@ -340,11 +339,12 @@ def run_learner(cfg, env, out: Out, rec: dict, measure_s: float, deadline: float
 
     gate: None = the learner's default (what a user's run gets); the ablation passes both."""
     jax = _jax()
-    from skill_mjx.learner import hparams_from, make_train_step
+    from skill_mjx.learner import DEFAULT_GATE, hparams_from, make_train_step
 
     t_build = time.perf_counter()
-    learner = make_train_step(cfg, env, **({} if gate is None else {"gate": gate}))
-    rec.setdefault("gate", gate or inspect.signature(make_train_step).parameters["gate"].default)
+    gate = gate or DEFAULT_GATE
+    learner = make_train_step(cfg, env, gate=gate)
+    rec.setdefault("gate", gate)
     ts = learner.init(jax.random.PRNGKey(cfg.seed), hparams_from(cfg))
     jax.block_until_ready(ts)
     rec["init_s"] = time.perf_counter() - t_build

@@ -87,15 +87,13 @@ def _label(op: str, rest: str) -> str:
     return op
 
 
-def launches(comps, name: str, loops: list, depth: int = 0, seen=None, ops=None, weight: float = 1.0) -> float:
-    """Launches of one execution of computation `name`, loops expanded (unknown trips count once).
-
-    ops: a dict that, when given, accumulates launches by kind (`_label`), weighted by trip counts."""
+def launches(comps, name: str, loops: list, ops: dict, depth: int = 0, weight: float = 1.0) -> float:
+    """Launches of one execution of computation `name`, loops expanded (unknown trips count once);
+    `ops` accumulates them by kind (`_label`), weighted by trip counts (`weight` executions)."""
     total = 0.0
 
-    def count(label):
-        if ops is not None:
-            ops[label] = ops.get(label, 0.0) + weight
+    def count(label, w=weight):
+        ops[label] = ops.get(label, 0.0) + w
 
     for op, rest in comps.get(name, []):
         if op in BOOKKEEPING:
@@ -107,22 +105,25 @@ def launches(comps, name: str, loops: list, depth: int = 0, seen=None, ops=None,
             body, cond = _called(rest, "body")[0], _called(rest, "condition")[0]
             n = _trip(rest)
             inner = weight * (n or 1)
-            per = (launches(comps, body, loops, depth + 1, ops=ops, weight=inner)
-                   + launches(comps, cond, loops, depth + 1, ops=ops, weight=inner) + 1)  # +1: the read-back
-            if ops is not None:
-                ops["while read-back"] = ops.get("while read-back", 0.0) + inner
+            per = (launches(comps, body, loops, ops, depth + 1, inner)
+                   + launches(comps, cond, loops, ops, depth + 1, inner) + 1)  # +1: the read-back
+            count("while read-back", inner)
             loops.append({"depth": depth, "trip_count": n, "launches_per_trip": per})
             total += per * (n or 1)
         elif op == "conditional":
             branches = _called(rest, "branch_computations") or _called(rest, "true_computation") + _called(rest, "false_computation")
-            costs = [(launches(comps, b, loops, depth + 1), b) for b in branches]
-            total += 1 + max((c for c, _ in costs), default=0)
+            walked = []  # (launches, kinds) of each branch; the dearest one is counted
+            for b in branches:
+                kinds: dict = {}
+                walked.append((launches(comps, b, loops, kinds, depth + 1, weight), kinds))
+            cost, kinds = max(walked, key=lambda w: w[0], default=(0.0, {}))
+            total += 1 + cost
             count("conditional")
-            if ops is not None and costs:  # the dearest branch, as counted above
-                launches(comps, max(costs)[1], [], depth + 1, ops=ops, weight=weight)
+            for k, v in kinds.items():
+                count(k, v)
             loops.append({"depth": depth, "conditional": len(branches)})
         elif op == "call":
-            total += sum(launches(comps, c, loops, depth, ops=ops, weight=weight) for c in _called(rest, "to_apply"))
+            total += sum(launches(comps, c, loops, ops, depth, weight) for c in _called(rest, "to_apply"))
         else:
             total += 1
             count(_label(op, rest))
@@ -133,7 +134,7 @@ def chunk_stats(text: str) -> dict:
     entry, comps = parse(text)
     loops: list = []
     ops: dict = {}
-    total = launches(comps, entry, loops, ops=ops)
+    total = launches(comps, entry, loops, ops)
     outer = [lp for lp in loops if lp.get("depth") == 0 and "trip_count" in lp]
     main = max(outer, key=lambda lp: (lp["trip_count"] or 0) * lp["launches_per_trip"]) if outer else None
     inner = [lp for lp in loops if lp.get("depth", 0) >= 1]

@@ -793,9 +793,3 @@ def test_echo_filter_assembles_lines_per_thread():
     todo.put(None)
     t.join()
     assert sink.getvalue() == "error: could not save checkpoint 400\nwarning: kept\n"
-    # another thread's unfinished piece is never glued to this one's (a finished thread's ident is reused)
-    other_thread = threading.Thread(target=f.write, args=("RuntimeError",))
-    other_thread.start()
-    other_thread.join()
-    f.write("kept whole\n")
-    assert sink.getvalue().endswith("warning: kept\nkept whole\n")

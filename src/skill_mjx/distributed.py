@@ -83,10 +83,6 @@ def initialize(environ: Mapping[str, str] = os.environ) -> bool:
     return True
 
 
-def process_count() -> int:
-    return jax.process_count()
-
-
 def is_writer() -> bool:
     """Whether this process writes the run folder (process 0; the only one in a one-process run)."""
     return jax.process_index() == 0
@@ -95,6 +91,21 @@ def is_writer() -> bool:
 def any_process(flag: bool) -> bool:
     """Whether `flag` is set on any process: a collective (every process must call it, in the same
     order); in a one-process run `flag` itself, without touching a device."""
-    if process_count() == 1:
+    if jax.process_count() == 1:
         return bool(flag)
     return bool(np.max(multihost_utils.process_allgather(np.int32(bool(flag)))))
+
+
+def lead_does(action, errors, stand_in: Exception):
+    """`action()` on process 0 alone; if it raises one of `errors` there, every process raises:
+    process 0 its error, the others `stand_in`. A collective (every process must call it, in the
+    same order); in a one-process run simply `action()`. Returns its result (None off process 0)."""
+    result, error = None, None
+    if is_writer():
+        try:
+            result = action()
+        except errors as e:
+            error = e
+    if any_process(error is not None):
+        raise error or stand_in
+    return result

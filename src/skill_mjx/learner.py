@@ -125,7 +125,10 @@ class Learner:
         return self.config.chunk_iters * self.config.num_envs
 
 
-def make_train_step(config: Config, env, donate: bool = True, axis_name: str | None = None, gate: str = "cond") -> Learner:
+DEFAULT_GATE = "cond"  # make_train_step's warm-up gate (bench.py records it)
+
+
+def make_train_step(config: Config, env, donate: bool = True, axis_name: str | None = None, gate: str = DEFAULT_GATE) -> Learner:
     """Build the learner for `config` on `env` (an unwrapped registered task).
 
     axis_name: the learner is one shard of a data-parallel run (`skill_mjx.parallel`): `config`

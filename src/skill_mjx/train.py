@@ -346,7 +346,7 @@ def train(
     """
     env = env if env is not None else envs.make(config.task)
     config, learner = build_learner(config, env)
-    multi, lead = distributed.process_count() > 1, distributed.is_writer()
+    multi, lead = jax.process_count() > 1, distributed.is_writer()
     writes, verbose = write and lead, verbose and lead
     one = unshard if config.devices > 1 else (lambda x: x)  # noqa: E731  (params are the same on every shard)
     episode_length = config.episode_length or env.episode_length
@@ -364,17 +364,9 @@ def train(
         if writes:
             history = _cut_jsonl(run_dir / "metrics.jsonl", start_chunk)
             evals = _cut_jsonl(run_dir / "eval.jsonl", int(meta["extra"]["evals"]) if start_chunk else 0)
-    elif write and not multi:
-        run_dir = make_run_dir(config) if run_dir is None else Path(run_dir)
     elif write:  # process 0 makes the folder; the others learn whether it could
-        made = None
-        if lead:
-            try:
-                run_dir = make_run_dir(config) if run_dir is None else Path(run_dir)
-            except ConfigError as e:
-                made = e
-        if distributed.any_process(made is not None):
-            raise made or ConfigError("process 0 could not create the run folder (its error says why)")
+        run_dir = distributed.lead_does(lambda: make_run_dir(config) if run_dir is None else Path(run_dir), ConfigError,
+                                        ConfigError("process 0 could not create the run folder (its error says why)")) or run_dir
     writer = MetricsWriter(run_dir) if writes else None
     eval_writer = MetricsWriter(run_dir, "eval") if writes else None
     writer, eval_writer = tblog.with_tensorboard(writer, eval_writer, env.task_names)  # + TensorBoard event files
@@ -391,19 +383,12 @@ def train(
     def save(chunk: int):
         if not write:
             return
-        if not multi:
-            return write_checkpoint(chunk, state)
         # several processes: every one gathers all shards to its host (a collective), process 0
         # writes them, and all learn whether it could
-        tree, error = gather(state), None
-        if lead:
-            try:
-                write_checkpoint(chunk, tree)
-            except CheckpointSaveError as e:
-                error = e
-        if distributed.any_process(error is not None):
-            raise error or CheckpointSaveError(f"process 0 could not save checkpoint {chunk * per_chunk} "
-                                               f"(its error says why); training stopped after chunk {chunk}")
+        tree = gather(state) if multi else state
+        distributed.lead_does(lambda: write_checkpoint(chunk, tree), CheckpointSaveError,
+                              CheckpointSaveError(f"process 0 could not save checkpoint {chunk * per_chunk} "
+                                                  f"(its error says why); training stopped after chunk {chunk}"))
 
     def write_checkpoint(chunk: int, state):
         absl_logger = logging.getLogger("absl")  # orbax logs its own traceback of a failed write

@@ -43,7 +43,7 @@ class Wrapped:
         """A fresh episode; `task` (an int id) picks the task, None lets the env draw one.
         Later auto-resets draw their task at random, as the env's ``reset(key)`` does."""
         key, reset_key = jax.random.split(key)
-        state = self.env.reset(reset_key) if task is None else self.env.reset(reset_key, task)
+        state = self.env.reset(reset_key, task)
         zero = jnp.zeros((), jnp.float32)
         info = dict(state.info)
         info.update(
@@ -120,11 +120,9 @@ class VmapEnv:
 
     def reset(self, key: jax.Array, task: jax.Array | None = None) -> State:
         """`num_envs` fresh episodes; `task`: one id for all envs, or one per env ([num_envs])."""
-        keys = jax.random.split(key, self.num_envs)
-        if task is None:
-            return jax.vmap(self.env.reset)(keys)
-        task = jnp.broadcast_to(jnp.asarray(task, jnp.int32), (self.num_envs,))
-        return jax.vmap(self.env.reset)(keys, task)
+        if task is not None:
+            task = jnp.broadcast_to(jnp.asarray(task, jnp.int32), (self.num_envs,))
+        return jax.vmap(self.env.reset)(jax.random.split(key, self.num_envs), task)  # None: an empty pytree
 
     def step(self, state: State, action: jax.Array) -> State:
         return jax.vmap(self.env.step)(state, action)
