@@ -16,6 +16,7 @@ guard) over N random steps at M envs per family.
 
   python bench/env_speed.py                                 # 1k, 4k, 16k envs
   python bench/env_speed.py --sizes 4 --steps 5 --soak-envs 4 --soak-steps 20 --out /tmp/x.md
+  python bench/env_speed.py --families --merge a.json b.json      # one table from earlier runs
 
 The markdown table goes to `--out` (default docs/env-speed.md) and is printed last.
 """
@@ -110,7 +111,8 @@ def bench_family(family: str, num_envs: int, steps: int) -> dict:
     bare = envs.VmapEnv(env, num_envs)
     state = jax.jit(full.reset)(key)
     bare_state = jax.jit(bare.reset)(key)
-    row = {"family": family, "task": env.name, "envs": num_envs, "steps": steps, "substeps": env.substeps}
+    row = {"family": family, "task": env.name, "envs": num_envs, "steps": steps, "substeps": env.substeps,
+           "device": _device()}
     n = num_envs * steps
     raw = raw_fn(env.model, num_envs, env.mj_model.nu, env.substeps, steps)
     t0 = time.perf_counter()
@@ -142,49 +144,71 @@ def soak_family(family: str, num_envs: int, steps: int, chunk: int) -> dict:
         bad, vmax, bmax = bad + int(b), max(vmax, float(v)), max(bmax, float(bs))
         done += min(chunk, steps)
     return {"family": family, "envs": num_envs, "steps": done, "nonfinite": bad, "max_abs_qvel": vmax,
-            "max_block_speed": bmax, "seconds": time.perf_counter() - t0}
+            "max_block_speed": bmax, "seconds": time.perf_counter() - t0, "device": _device()}
 
 
-def table(rows: list[dict], soaks: list[dict]) -> str:
+def _device() -> str:
     dev = jax.devices()[0]
+    return getattr(dev, "device_kind", "") or dev.platform
+
+
+def merge(prior: list[dict], new: list[dict], key) -> list[dict]:
+    """prior rows, each replaced by the new row of the same key, then new rows of new keys."""
+    fresh = {key(r): r for r in new}
+    kept = [fresh.pop(key(r), r) for r in prior]
+    return kept + [r for r in new if key(r) in fresh]
+
+
+def table(rows: list[dict], soaks: list[dict], sources: list[str]) -> str:
     lines = [
         "# Arm env speed",
         "",
-        f"Device: {dev.platform} ({getattr(dev, 'device_kind', '')}), jax {jax.__version__}, "
-        f"python {platform.python_version()}. Random actions, one jitted scan per measurement, compile excluded.",
+        "Written by `bench/env_speed.py` from " + ", ".join(f"`{s}`" for s in sources) + " (every number there; "
+        "rows of earlier runs come in through `--merge`). The card is named per row. "
+        "Random actions, one jitted scan per measurement, compile excluded.",
         "full = wrap + vmap (auto-reset etc.); env = the task's own step, vmapped; raw = mjx.step x substeps only.",
     ]
     if rows:
         lines += [
             "",
-            "| family | envs | steps | full env steps/s | env (no wrappers) | raw env steps/s | raw physics steps/s "
-            "| full / raw | compile full / raw (s) |",
-            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+            "| family | envs | card | steps | full env steps/s | env (no wrappers) | raw env steps/s "
+            "| raw physics steps/s | full / raw | compile full / raw (s) |",
+            "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
         ]
     for r in rows:
         lines.append(
-            f"| {r['family']} | {r['envs']} | {r['steps']} | {r['full_env_sps']:,.0f} | {r['env_env_sps']:,.0f} "
+            f"| {r['family']} | {r['envs']} | {r.get('device', '?')} | {r['steps']} | {r['full_env_sps']:,.0f} "
+            f"| {r['env_env_sps']:,.0f} "
             f"| {r['raw_env_sps']:,.0f} | {r['raw_physics_sps']:,.0f} | {100 * r['full_over_raw']:.0f}% "
             f"| {r['full_compile_s']:.0f} / {r['raw_compile_s']:.0f} |"
         )
     if soaks:
         lines += [
             "",
-            "| soak family | envs | random steps | non-finite events | max abs qvel "
+            "| soak family | envs | card | random steps | non-finite events | max abs qvel "
             "| max block speed (m/s) | seconds |",
-            "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+            "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |",
         ]
         for s in soaks:
             lines.append(
-                f"| {s['family']} | {s['envs']} | {s['steps']} | {s['nonfinite']} | {s['max_abs_qvel']:.1f} "
+                f"| {s['family']} | {s['envs']} | {s.get('device', '?')} | {s['steps']} | {s['nonfinite']} "
+                f"| {s['max_abs_qvel']:.1f} "
                 f"| {s['max_block_speed']:.2f} | {s['seconds']:.0f} |"
             )
     return "\n".join(lines) + "\n"
 
 
+def _row_key(r: dict):
+    return r["family"], r["envs"]
+
+
+def _soak_key(s: dict):
+    return s["family"], s["envs"]
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--families", nargs="+", default=list(FAMILIES), choices=FAMILIES)
+    p.add_argument("--families", nargs="*", default=list(FAMILIES), choices=FAMILIES)
     p.add_argument("--sizes", nargs="*", type=int, default=[1024, 4096, 16384], help="batch sizes (none: soak only)")
     p.add_argument("--steps", type=int, default=200, help="control steps per timed scan")
     p.add_argument("--soak-envs", type=int, default=0, help="envs for the non-finite soak (0: no soak)")
@@ -192,14 +216,28 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--soak-chunk", type=int, default=500, help="steps per compiled soak chunk")
     p.add_argument("--out", type=Path, default=Path("docs/env-speed.md"), help="markdown table")
     p.add_argument("--json", type=Path, default=None, help="also write all numbers as JSON")
+    p.add_argument("--merge", type=Path, nargs="*", default=[],
+                   help="earlier --json files: their rows stay in the table unless this run re-measures them")
     p.add_argument("--budget-s", type=float, default=0.0, help="start no measurement after this many seconds (0: no limit)")
     args = p.parse_args(argv)
 
     rows, soaks, skipped = [], [], []
+
     t_start = time.perf_counter()
 
+    here = f"this run (jax {jax.__version__}, python {platform.python_version()})"
+    measures = bool(args.families and (args.sizes or args.soak_envs))
+    sources = [str(p) for p in args.merge] + ([str(args.json) if args.json else here] if measures else [])
+    if not measures and not args.merge:
+        p.error("nothing to measure or merge (give --families with --sizes or --soak-envs, or --merge)")
+    prior_rows, prior_soaks = [], []
+    for path in args.merge:
+        prior = json.loads(path.read_text())
+        prior_rows = merge(prior_rows, prior["rows"], _row_key)
+        prior_soaks = merge(prior_soaks, prior["soaks"], _soak_key)
+
     def write():  # after every measurement: a run cut short keeps what it measured
-        text = table(rows, soaks) + "".join(f"\nnot run (budget): {s}\n" for s in skipped)
+        text = table(merge(prior_rows, rows, _row_key), merge(prior_soaks, soaks, _soak_key), sources) + "".join(f"\nnot run (budget): {s}\n" for s in skipped)
         args.out.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.out.with_suffix(".tmp")
         tmp.write_text(text)

@@ -1,4 +1,5 @@
-"""bench/hlo_stats.py reads loops and launches from compiled HLO (the profile of docs/benchmarks.md)."""
+"""bench/hlo_stats.py reads loops and launches from compiled HLO (the profile of docs/benchmarks.md);
+bench/env_speed.py merges earlier runs' rows into one table."""
 
 import sys
 from pathlib import Path
@@ -8,6 +9,14 @@ import jax.numpy as jnp
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 import hlo_stats  # noqa: E402
+import env_speed  # noqa: E402
+
+
+def test_env_speed_merge_keeps_earlier_rows_and_replaces_remeasured_ones():
+    prior = [{"family": "a", "envs": 1, "v": "old"}, {"family": "b", "envs": 1, "v": "old"}]
+    new = [{"family": "b", "envs": 1, "v": "new"}, {"family": "b", "envs": 4, "v": "new"}]
+    merged = env_speed.merge(prior, new, env_speed._row_key)
+    assert [(r["family"], r["envs"], r["v"]) for r in merged] == [("a", 1, "old"), ("b", 1, "new"), ("b", 4, "new")]
 
 
 def _text(f, *args):
