@@ -69,7 +69,7 @@ def test_round_trip_is_bit_exact_and_resumes_bit_exact(world, run):
     assert meta["step"] == 120 and meta["extra"] == {"history_len": 2} and meta["config"] == world["cfg"].to_dict()
     assert meta["format_version"] == ck.FORMAT_VERSION and meta["signature"] == ck.signature(world["cfg"])
     assert_same(state, world["ts2"])
-    assert state.key.dtype == np.uint32 and state.replay.data.task.dtype == np.int32
+    assert state.key.dtype == np.uint32 and state.replay.rows().task.dtype == np.int32
     # Continuing from the restored state gives the same numbers as never stopping.
     resumed, _ = world["learner"].step(state)
     uninterrupted, _ = world["learner"].step(world["ts2"])

@@ -337,7 +337,7 @@ def test_nonfinite_state_and_action_reset_the_env_are_masked_and_counted(faulty_
     # the chunk metric counts every event exactly
     per_chunk = events.reshape(CHUNKS, ITERS, E).sum((1, 2))
     assert [float(m["nonfinite"]) for m in faulty_run["metrics"]] == per_chunk.tolist()
-    data = jax.device_get(ts.replay.data)
+    data = jax.device_get(ts.replay.rows())
     # masked in replay: valid 0 exactly there, episode boundary, no terminal, no reward
     np.testing.assert_array_equal(data.valid[:T], 1.0 - events)
     assert np.all(data.boundary[:T][events] == 1.0) and np.all(data.terminal[:T][events] == 0.0)
@@ -360,9 +360,8 @@ def test_nonfinite_loss_from_data_skips_the_update_and_is_counted(faulty_run):
     """NaN rewards in replay (data, not hyperparameters): every update whose batch holds one is
     skipped and counted; parameters and optimizer state stay finite."""
     lrn, ts = faulty_run["learner"], faulty_run["state"]
-    valid = ts.replay.data.valid > 0
-    poisoned = ts.replace(replay=ts.replay.replace(data=ts.replay.data.replace(
-        reward=jnp.where(valid, jnp.nan, ts.replay.data.reward))))
+    rows = ts.replay.rows()
+    poisoned = ts.replace(replay=ts.replay.with_rows(rows.replace(reward=jnp.where(rows.valid > 0, jnp.nan, rows.reward))))
     after, m = lrn.step(poisoned)
     skipped, ready = float(m["learner/skipped_updates"]), float(m["learner/ready_frac"]) * ITERS
     assert ready == ITERS and skipped > 0.5, m  # most batches hold an old (poisoned) row

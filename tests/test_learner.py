@@ -51,8 +51,8 @@ def test_sweep_over_traced_hparams_is_one_program(learner):
     states, m = sweep_step(states)
     states, m = sweep_step(states)
     assert m["loss/critic"].shape == (2,)
-    lr = states.opt_state["q"].hyperparams["learning_rate"]
-    np.testing.assert_allclose(lr, [1e-4, 1e-3])
+    np.testing.assert_allclose(states.hparams.lr_q, [1e-4, 1e-3])
+    np.testing.assert_array_equal(states.opt_state.count, states.updates)  # one Adam step per update, per point
     assert sweep_step._cache_size() == 1
     p0, p1 = (jax.tree.map(lambda x, i=i: x[i], states.params.policy) for i in range(2))
     assert not all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(p0), jax.tree.leaves(p1)))
@@ -136,3 +136,42 @@ def test_mask_gate_matches_cond_gate(updates_per_iter=2):
         np.testing.assert_allclose(ma[0][k], mb[0][k], rtol=1e-4, atol=1e-6)
     with pytest.raises(ValueError, match="gate"):
         make_train_step(cfg, env, gate="maybe")
+
+
+@pytest.mark.parametrize("max_grad_norm", [0.0, 0.5])
+def test_one_flat_adam_equals_optax_per_network(max_grad_norm):
+    """learner.adam_step (all four networks on one flat vector) against optax: clip by global norm
+    per group (actor = policy + embedding, Q, inference), Adam at each group's rate, the
+    embedding's step at lr_embedding; three steps of random gradients."""
+    import optax
+
+    from skill_mjx.learner import adam_init, adam_step, _unravel
+    from skill_mjx.losses import HParams, Params
+
+    rng = np.random.default_rng(0)
+    shapes = {"policy": {"w": (3, 4), "b": (4,)}, "q": {"w": (5, 2), "b": (2,)}, "inference": {"w": (2, 2)}, "embedding": {"w": (2, 3)}}
+    make = lambda scale: Params(**{k: {n: jnp.asarray(scale * rng.normal(size=s), jnp.float32) for n, s in v.items()}  # noqa: E731
+                                   for k, v in shapes.items()})
+    params = make(1.0)
+    hp = HParams(alpha1=0.0, alpha2=0.0, alpha3=0.0, lr_policy=jnp.float32(1e-2), lr_q=jnp.float32(3e-2),
+                 lr_inference=jnp.float32(2e-3), lr_embedding=jnp.float32(5e-4), tau=0.0)
+    clip = [optax.clip_by_global_norm(max_grad_norm)] if max_grad_norm > 0 else []
+    actor = optax.chain(*clip, optax.adam(1.0))  # unit rate, scaled per network below
+    q_opt, inf_opt = optax.chain(*clip, optax.adam(3e-2)), optax.chain(*clip, optax.adam(2e-3))
+    o_a = actor.init({"policy": params.policy, "embedding": params.embedding})
+    o_q, o_i = q_opt.init(params.q), inf_opt.init(params.inference)
+    state = adam_init(params)
+    for _ in range(3):
+        grads = make(2.0)
+        u, state, finite = adam_step(grads, state, hp, max_grad_norm)
+        got = _unravel(u, params)
+        u_a, o_a = actor.update({"policy": grads.policy, "embedding": grads.embedding}, o_a)
+        u_q, o_q = q_opt.update(grads.q, o_q)
+        u_i, o_i = inf_opt.update(grads.inference, o_i)
+        want = Params(policy=jax.tree.map(lambda x: 1e-2 * x, u_a["policy"]), q=u_q, inference=u_i,
+                      embedding=jax.tree.map(lambda x: 5e-4 * x, u_a["embedding"]))
+        assert bool(finite)
+        for g_, w_ in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+            np.testing.assert_allclose(g_, w_, rtol=2e-5, atol=1e-9)
+    bad = jax.tree.map(lambda x: x.at[0].set(jnp.nan), make(1.0))
+    assert not bool(adam_step(bad, state, hp, max_grad_norm)[2])

@@ -51,7 +51,8 @@ SCRIPT = textwrap.dedent("""
         "devices": len(jax.devices()),
         "placed_on": len(s4.params.q["params"]["MLP_0"]["Dense_0"]["kernel"].sharding.device_set),
         "updates": np.asarray(s4.updates).tolist(),
-        "max_diff": max(float(np.abs(a - b).max()) for a, b in zip(l1, l4)),
+        # relative to each leaf's scale (Adam's second moments reach ~1e3 here)
+        "max_diff": max(float(np.abs(a - b).max()) / max(1.0, float(np.abs(a).max())) for a, b in zip(l1, l4)),
         "max_shard_spread": max(float(np.abs(x - x[:1]).max()) for x in l4),
         "env_obs_differ": bool(np.abs(np.asarray(s4.env_state.obs)[0] - np.asarray(s4.env_state.obs)[1]).max() > 0),
         "episodes": float(np.sum(m4["episodes"])), "episodes_1dev": float(np.sum(m1["episodes"])),

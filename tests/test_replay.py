@@ -49,7 +49,7 @@ def test_capacity_and_wraparound():
     state = filled(replay, 11)
     assert int(state.count) == 8 and int(state.head) == 3
     # after wrap-around the buffer holds exactly the newest 8 rows (steps 3..10)
-    held = sorted(np.asarray(state.data.obs[:, 0, 1]).tolist())
+    held = sorted(np.asarray(state.rows().obs[:, 0, 1]).tolist())
     assert held == [float(s) for s in range(3, 11)]
 
 

@@ -47,7 +47,8 @@ import orbax.checkpoint as ocp
 
 from skill_mjx.config import Config
 
-FORMAT_VERSION = 3  # 2: flat optimiser states (optax.flatten); 3: HParams.lr_embedding; older do not restore
+FORMAT_VERSION = 4  # 2: flat optimiser states (optax.flatten); 3: HParams.lr_embedding;
+# 4: one Adam over all networks, replay packed into one array; older do not restore
 _STEP_RE = re.compile(r"^\d+$")
 _META = "meta.json"
 _ARRAYS = "arrays"

@@ -16,7 +16,6 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
-import optax
 from flax import struct
 
 from skill_mjx import networks as nw
@@ -39,7 +38,7 @@ class ActorState:
 class TrainState:
     params: Params
     target_q: Any
-    opt_state: dict[str, Any]  # "actor" (policy + embedding), "q", "inference"
+    opt_state: AdamState  # one Adam over all four networks (`adam_step`)
     norm: nw.RunningStats
     replay: ReplayState
     env_state: State  # batched [E]
@@ -77,35 +76,77 @@ def make_networks(config: Config, env) -> Networks:
     )
 
 
-def _flat(inner: optax.GradientTransformation) -> optax.GradientTransformation:
-    """`optax.flatten(inner)`, except for a parameter tree without leaves (e.g. the empty
-    embedding of a transfer controller), which it cannot concatenate."""
-    flat = optax.flatten(inner)
-
-    def init(params):
-        return (flat if jax.tree.leaves(params) else inner).init(params)
-
-    def update(updates, state, params=None):
-        return (flat if jax.tree.leaves(updates) else inner).update(updates, state, params)
-
-    return optax.GradientTransformation(init, update)
+_ADAM_B1, _ADAM_B2, _ADAM_EPS = 0.9, 0.999, 1e-8  # optax.adam's defaults
 
 
-def _optimizer(max_grad_norm: float):
-    """Adam (with global-norm clipping), its learning rate a traced hyper-parameter. `optax.flatten`
-    runs it on one flat vector of the network's parameters: one Adam kernel instead of one per leaf."""
+@struct.dataclass
+class AdamState:
+    """One Adam over all four networks: moments as flat vectors in `Params` leaf order."""
 
-    def make(learning_rate):
-        adam = optax.adam(learning_rate)
-        return _flat(optax.chain(optax.clip_by_global_norm(max_grad_norm), adam) if max_grad_norm > 0 else adam)
-
-    return optax.inject_hyperparams(make)
+    mu: jax.Array
+    nu: jax.Array
+    count: jax.Array  # int32 steps taken
 
 
-def _all_finite(tree) -> jax.Array:
-    """One scalar test instead of one reduction per leaf: a NaN or Inf anywhere makes the global
-    norm non-finite (so does a norm that overflows float32, which the update should skip too)."""
-    return jnp.isfinite(optax.global_norm(tree))
+_ORDER = ("policy", "q", "inference", "embedding")  # the flat vector's layout
+
+
+def _sizes(params: Params) -> list[int]:
+    return [sum(x.size for x in jax.tree.leaves(getattr(params, name))) for name in _ORDER]
+
+
+def _per_network(values, sizes: list[int]) -> jax.Array:
+    """A flat vector holding values[i] over network i's span (fuses into its consumer)."""
+    return jnp.concatenate([jnp.full((n,), v, jnp.float32) for v, n in zip(values, sizes)])
+
+
+def _ravel(params: Params) -> jax.Array:
+    leaves = [jnp.ravel(x) for name in _ORDER for x in jax.tree.leaves(getattr(params, name))]
+    return jnp.concatenate(leaves) if leaves else jnp.zeros((0,))
+
+
+def _unravel(flat: jax.Array, like: Params) -> Params:
+    out, at = {}, 0
+    for name in _ORDER:
+        leaves, treedef = jax.tree.flatten(getattr(like, name))
+        parts = []
+        for x in leaves:
+            parts.append(flat[at : at + x.size].reshape(x.shape))
+            at += x.size
+        out[name] = jax.tree.unflatten(treedef, parts)
+    return Params(**out)
+
+
+def adam_init(params: Params) -> AdamState:
+    zeros = jnp.zeros_like(_ravel(params))
+    return AdamState(mu=zeros, nu=zeros, count=jnp.zeros((), jnp.int32))
+
+
+def adam_step(grads: Params, state: AdamState, hp: HParams, max_grad_norm: float):
+    """One Adam step of all four networks on one flat vector (one concatenation, one fused
+    elementwise update, instead of three optimisers' chains per leaf). Equals optax's
+    `chain(clip_by_global_norm, adam(lr))` per group: actor (policy + embedding, the embedding's
+    step scaled by lr_embedding / lr_policy when lr_embedding > 0), Q, inference.
+
+    Returns (the flat step, in `_ravel`'s layout; the new state; finite): finite is False when
+    any gradient is non-finite; the caller then keeps the old state and applies nothing."""
+    sizes = _sizes(grads)
+    g = _ravel(grads)
+    ends = [sum(sizes[: i + 1]) for i in range(len(sizes))]
+    sq = [jnp.sum(jnp.square(g[e - n : e])) for n, e in zip(sizes, ends)]  # per network, static slices
+    finite = jnp.isfinite(sum(sq))
+    if max_grad_norm > 0:  # clipping groups: actor (policy + embedding), Q, inference
+        norms = [jnp.sqrt(sq[0] + sq[3]), jnp.sqrt(sq[1]), jnp.sqrt(sq[2])]
+        scale = [jnp.where(n < max_grad_norm, 1.0, max_grad_norm / jnp.where(n > 0, n, 1.0)) for n in norms]
+        g = g * _per_network([scale[0], scale[1], scale[2], scale[0]], sizes)
+    count = state.count + 1
+    mu = _ADAM_B1 * state.mu + (1.0 - _ADAM_B1) * g
+    nu = _ADAM_B2 * state.nu + (1.0 - _ADAM_B2) * g * g
+    t = count.astype(jnp.float32)
+    emb_lr = jnp.where(hp.lr_embedding > 0, hp.lr_embedding, hp.lr_policy)
+    lr = _per_network([hp.lr_policy, hp.lr_q, hp.lr_inference, emb_lr], sizes)
+    u = -lr * (mu / (1.0 - _ADAM_B1**t)) / (jnp.sqrt(nu / (1.0 - _ADAM_B2**t)) + _ADAM_EPS)
+    return u, AdamState(mu=mu, nu=nu, count=count), finite
 
 
 @dataclasses.dataclass(frozen=True)
@@ -153,7 +194,6 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
     except ValueError as e:
         raise ConfigError(str(e)) from e
     loss_fn = make_loss(nets)
-    opt = _optimizer(config.max_grad_norm)
     E, T, d = config.num_envs, env.num_tasks, nets.z_dim
     min_rows = max(replay.window, -(-config.learning_starts // E))
 
@@ -173,11 +213,7 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
             inference=nets.inference.init(k_inf, seg, act),
             embedding=nets.embedding.init(k_emb, jnp.zeros((T,))),
         )
-        opt_state = {
-            "actor": opt(learning_rate=hp.lr_policy).init({"policy": params.policy, "embedding": params.embedding}),
-            "q": opt(learning_rate=hp.lr_q).init(params.q),
-            "inference": opt(learning_rate=hp.lr_inference).init(params.inference),
-        }
+        opt_state = adam_init(params)
         example = Transition(
             obs=obs, next_obs=obs, action=act, action_raw=act, reward=jnp.zeros(()), terminal=jnp.zeros(()),
             boundary=jnp.zeros(()), valid=jnp.zeros(()), task=jnp.zeros((), jnp.int32), ep_step=jnp.zeros((), jnp.int32),
@@ -200,26 +236,14 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
         )
         if axis_name is not None:  # data parallel: the mean over shards (equal batch sizes)
             total, metrics, grads = jax.lax.pmean((total, metrics, grads), axis_name)
-        hp, p, o = ts.hparams, ts.params, ts.opt_state
-        actor_p = {"policy": p.policy, "embedding": p.embedding}
-        u_a, o_a = opt(learning_rate=hp.lr_policy).update({"policy": grads.policy, "embedding": grads.embedding}, o["actor"], actor_p)
-        # A separate embedding rate scales its Adam step (the step is linear in the rate, so this is
-        # Adam at lr_embedding, sharing the actor's moments): 0 keeps lr_policy.
-        emb_scale = jnp.where(hp.lr_embedding > 0, hp.lr_embedding / hp.lr_policy, 1.0)
-        u_a = {"policy": u_a["policy"], "embedding": jax.tree.map(lambda u: u * emb_scale, u_a["embedding"])}
-        u_q, o_q = opt(learning_rate=hp.lr_q).update(grads.q, o["q"], p.q)
-        u_i, o_i = opt(learning_rate=hp.lr_inference).update(grads.inference, o["inference"], p.inference)
-        actor_p = optax.apply_updates(actor_p, u_a)
-        new_params = Params(
-            policy=actor_p["policy"], q=optax.apply_updates(p.q, u_q),
-            inference=optax.apply_updates(p.inference, u_i), embedding=actor_p["embedding"],
-        )
-        new_opt = {"actor": o_a, "q": o_q, "inference": o_i}
+        hp, p = ts.hparams, ts.params
+        u, new_opt, finite = adam_step(grads, ts.opt_state, hp, config.max_grad_norm)
         # A non-finite loss or gradient skips the update (counted) instead of poisoning the run.
-        finite = jnp.isfinite(total) & _all_finite(grads)
+        finite = jnp.isfinite(total) & finite
         ok = finite & ready
-        keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, old)  # noqa: E731
-        new_params, new_opt = keep(new_params, p), keep(new_opt, o)
+        u = jnp.where(ok, u, 0.0)  # one select over the flat step instead of one per leaf
+        new_opt = jax.tree.map(lambda a, b: jnp.where(ok, a, b), new_opt, ts.opt_state)
+        new_params = jax.tree.map(jnp.add, p, _unravel(u, p))
         updates = ts.updates + ok.astype(jnp.int32)
         if config.target_update == "polyak":
             target = jax.tree.map(lambda t, q: jnp.where(ready, t + hp.tau * (q - t), t), ts.target_q, new_params.q)

@@ -124,7 +124,7 @@ def make_loss(nets: Networks):
     sg = jax.lax.stop_gradient
 
     def loss(params: Params, target_q, norm: nw.RunningStats, win: Transition, hp: HParams, key):
-        k_ent, k_zv, k_av, k_actor_z, k_actor_a = jax.random.split(key, 5)
+        k_z, k_a = jax.random.split(key)  # one draw for both z samples, one for all three actions
         obs_all = norm.normalize(win.obs)  # [B, W, obs]
         obs = obs_all[:, cur]  # [B, N, obs] s_0..s_{N-1}
         next_obs = norm.normalize(win.next_obs[:, cur])  # [B, N, obs] s_1..s_N
@@ -137,19 +137,18 @@ def make_loss(nets: Networks):
         # Fresh embedding samples: z_v for bootstrapping where z is redrawn at s_{t+1}
         # (no gradient), z_new for the SVG step (reparameterised, gradient reaches φ).
         emb = nets.embed(params.embedding, task)
-        z_fresh = sg(nets.embed(p_sg.embedding, task).sample(k_zv))
-        z_new = emb.sample(k_actor_z)
+        z_fresh, z_new = jnp.unstack(nets.embed(params.embedding, jnp.stack([task, task])).sample(k_z))
+        z_fresh = sg(z_fresh)
         z_next_drawn = win.z_drawn[:, H + 1 : H + N + 1] * (1.0 - win.boundary[:, cur])  # [B, N]
         z_v = jnp.where(z_next_drawn[..., None] > 0, z_fresh, z)
 
         # One policy call for its three uses (fewer, larger kernels): at (s_t, z_t) for
         # H[π] and the trace ratio, at (s_{t+1}, z_v) for V, and at (s_t, z_new) for SVG.
         p_out = nets.policy.apply(params.policy, jnp.stack([obs, next_obs, obs]), jnp.stack([z, z_v, z_new]))
-        (mean, mean_n, mean_a), (log_std, log_std_n, log_std_a) = (jnp.unstack(x) for x in p_out)
-        mean, log_std, mean_n, log_std_n = sg(mean), sg(log_std), sg(mean_n), sg(log_std_n)
-        _, _, logp_fresh = nw.tanh_gaussian_sample(k_ent, mean, log_std)
-        a_n, _, _ = nw.tanh_gaussian_sample(k_av, mean_n, log_std_n)
-        a_new, _, logp_new = nw.tanh_gaussian_sample(k_actor_a, mean_a, log_std_a)
+        a_all, _, logp_all = nw.tanh_gaussian_sample(k_a, *p_out)  # [3, B, N, (A)]
+        mean, log_std = sg(p_out[0][0]), sg(p_out[1][0])
+        logp_fresh, a_n = sg(logp_all[0]), sg(a_all[1])  # no gradient: they only enter targets
+        a_new, logp_new = a_all[2], logp_all[2]
 
         # One vmapped Q call over four parameter sets: online Q(s,a) (critic), online Q
         # without parameter gradient at (s, a_new, z_new) (SVG), target Q'(s_{t+1}, a_n)

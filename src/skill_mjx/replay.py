@@ -12,14 +12,21 @@ mixed without a mask.
 
 Sizes are bound once by `make_replay` (ValueError on bad sizes), like
 flashbax's ``make_trajectory_buffer``.
+
+Storage is one float32 array ``[rows, num_envs, F]``: every field of a
+`Transition` is packed into F features (the int fields as float32, exact below
+2^24, far above any task id or episode step), so an insert is one
+dynamic-update-slice and a sample one gather, not one per field (fewer
+kernels per update on a GPU). `ReplayState.rows()` unpacks the whole buffer
+for inspection.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Callable
 
-import chex
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -57,11 +64,46 @@ class Transition:
     logb_z: jax.Array
 
 
+_FIELDS = tuple(f.name for f in dataclasses.fields(Transition))
+
+
 @struct.dataclass
 class ReplayState:
-    data: Transition  # every leaf [rows, num_envs, ...]
+    data: jax.Array  # [rows, num_envs, F] float32: every Transition field packed (`layout`)
     head: jax.Array  # int32: next row to write
     count: jax.Array  # int32: rows written so far (saturates at rows)
+    layout: tuple = struct.field(pytree_node=False, default=())  # ((shape, dtype name) per field)
+
+    def rows(self) -> Transition:
+        """The whole buffer as a `Transition`, leaves [rows, num_envs, ...]."""
+        return unpack(self.data, self.layout)
+
+    def with_rows(self, rows: Transition) -> "ReplayState":
+        return self.replace(data=pack(rows, self.layout, lead=2))
+
+
+def _layout(example: Transition) -> tuple:
+    return tuple((tuple(jnp.shape(getattr(example, f))), jnp.asarray(getattr(example, f)).dtype.name) for f in _FIELDS)
+
+
+def pack(t: Transition, layout: tuple, lead: int) -> jax.Array:
+    """Fields with `lead` leading axes -> [..., F] float32."""
+    parts = []
+    for f, (shape, _) in zip(_FIELDS, layout):
+        x = jnp.asarray(getattr(t, f))
+        parts.append(x.reshape(x.shape[:lead] + (-1,)).astype(jnp.float32))
+    return jnp.concatenate(parts, -1)
+
+
+def unpack(x: jax.Array, layout: tuple) -> Transition:
+    """[..., F] -> `Transition` with the same leading axes."""
+    out, at = {}, 0
+    lead = x.shape[:-1]
+    for f, (shape, dtype) in zip(_FIELDS, layout):
+        n = math.prod(shape)
+        out[f] = x[..., at : at + n].reshape(lead + shape).astype(dtype)
+        at += n
+    return Transition(**out)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,29 +139,31 @@ def make_replay(capacity: int, num_envs: int, seq_len: int, history: int, batch_
         )
 
     def init(example: Transition) -> ReplayState:
-        data = jax.tree.map(lambda x: jnp.zeros((rows, num_envs) + jnp.shape(x), jnp.asarray(x).dtype), example)
-        return ReplayState(data, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+        layout = _layout(example)
+        features = sum(math.prod(shape) for shape, _ in layout)
+        data = jnp.zeros((rows, num_envs, features), jnp.float32)
+        return ReplayState(data, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32), layout)
 
     def add(state: ReplayState, batch: Transition) -> ReplayState:
         """Write one row: every leaf of `batch` is [num_envs, ...]."""
-        chex.assert_trees_all_equal_shapes_and_dtypes(
-            batch, jax.tree.map(lambda x: x[0], state.data)
-        )
-        data = jax.tree.map(lambda buf, x: jax.lax.dynamic_update_index_in_dim(buf, x, state.head, 0), state.data, batch)
-        return ReplayState(data, (state.head + 1) % rows, jnp.minimum(state.count + 1, rows))
+        want = [(num_envs,) + shape for shape, _ in state.layout]
+        got = [tuple(jnp.shape(getattr(batch, f))) for f in _FIELDS]
+        if got != want:
+            raise ValueError(f"replay.add: batch shapes {dict(zip(_FIELDS, got))} are not the buffer's {dict(zip(_FIELDS, want))}")
+        data = jax.lax.dynamic_update_index_in_dim(state.data, pack(batch, state.layout, lead=1), state.head, 0)
+        return state.replace(data=data, head=(state.head + 1) % rows, count=jnp.minimum(state.count + 1, rows))
 
     def can_sample(state: ReplayState) -> jax.Array:
         return state.count >= window
 
     def sample(state: ReplayState, key: jax.Array) -> Transition:
         """B windows of consecutive rows, each from one env, oldest-valid to newest."""
-        k_env, k_start = jax.random.split(key)
-        env = jax.random.randint(k_env, (batch_size,), 0, num_envs)
         # Logical row 0 is the oldest row still held; windows start in [0, count - window].
         oldest = jnp.where(state.count < rows, 0, state.head)
         n_starts = jnp.maximum(state.count - window + 1, 1)
-        start = jax.random.randint(k_start, (batch_size,), 0, n_starts)
+        pick = jax.random.randint(key, (batch_size,), 0, n_starts * num_envs)  # (start, env) pairs, one draw
+        env, start = pick % num_envs, pick // num_envs
         row_idx = (oldest + start[:, None] + jnp.arange(window)[None, :]) % rows  # [B, W]
-        return jax.tree.map(lambda buf: buf[row_idx, env[:, None]], state.data)
+        return unpack(state.data[row_idx, env[:, None]], state.layout)  # one gather [B, W, F]
 
     return Replay(rows, num_envs, window, init, add, sample, can_sample)
