@@ -100,3 +100,21 @@ def test_no_sequence_crosses_an_episode_boundary_unmasked():
     ep_first = (steps // ep_len) * ep_len
     expected_oldest = np.maximum(steps - H, ep_first)
     np.testing.assert_array_equal(seg[:, :, 0, 1], expected_oldest)
+
+
+def test_packed_storage_gives_back_every_field_exactly_with_its_dtype():
+    """One float32 array holds all fields; rows() unpacks them, int fields exact, as int32."""
+    replay = make_replay(capacity=8 * E, num_envs=E, seq_len=2, history=1, batch_size=5)
+    state = filled(replay, 5)
+    assert state.data.dtype == jnp.float32 and state.data.ndim == 3
+    rows = state.rows()
+    for i in range(5):
+        want = row(i)
+        for f in ("obs", "next_obs", "boundary", "ep_step", "task"):
+            got = getattr(rows, f)[i]
+            assert got.dtype == getattr(want, f).dtype, f
+            np.testing.assert_array_equal(got, getattr(want, f))
+    big = rows.replace(ep_step=rows.ep_step + (1 << 23))  # exact in float32 up to 2^24
+    np.testing.assert_array_equal(state.with_rows(big).rows().ep_step, big.ep_step)
+    with pytest.raises(ValueError, match="batch shapes"):
+        replay.add(state, jax.tree.map(lambda x: x[:2], row(0)))
