@@ -138,11 +138,12 @@ def test_mask_gate_matches_cond_gate(updates_per_iter=2):
         make_train_step(cfg, env, gate="maybe")
 
 
-@pytest.mark.parametrize("max_grad_norm", [0.0, 0.5])
-def test_one_flat_adam_equals_optax_per_network(max_grad_norm):
+@pytest.mark.parametrize("max_grad_norm,switch", [(0.0, 0.0), (0.5, 0.0), (0.0, 2.0)])
+def test_one_flat_adam_equals_optax_per_network(max_grad_norm, switch):
     """learner.adam_step (all four networks on one flat vector) against optax: clip by global norm
     per group (actor = policy + embedding, Q, inference), Adam at each group's rate, the
-    embedding's step at lr_embedding; three steps of random gradients."""
+    embedding's step at lr_policy for `switch` steps and at lr_embedding after; four steps of
+    random gradients."""
     import optax
 
     from skill_mjx.learner import adam_init, adam_step, _unravel
@@ -154,14 +155,15 @@ def test_one_flat_adam_equals_optax_per_network(max_grad_norm):
                                    for k, v in shapes.items()})
     params = make(1.0)
     hp = HParams(alpha1=0.0, alpha2=0.0, alpha3=0.0, lr_policy=jnp.float32(1e-2), lr_q=jnp.float32(3e-2),
-                 lr_inference=jnp.float32(2e-3), lr_embedding=jnp.float32(5e-4), tau=0.0)
+                 lr_inference=jnp.float32(2e-3), lr_embedding=jnp.float32(5e-4),
+                 lr_embedding_switch=jnp.float32(switch), tau=0.0)
     clip = [optax.clip_by_global_norm(max_grad_norm)] if max_grad_norm > 0 else []
     actor = optax.chain(*clip, optax.adam(1.0))  # unit rate, scaled per network below
     q_opt, inf_opt = optax.chain(*clip, optax.adam(3e-2)), optax.chain(*clip, optax.adam(2e-3))
     o_a = actor.init({"policy": params.policy, "embedding": params.embedding})
     o_q, o_i = q_opt.init(params.q), inf_opt.init(params.inference)
     state = adam_init(params)
-    for _ in range(3):
+    for step in range(1, 5):
         grads = make(2.0)
         u, state, finite = adam_step(grads, state, hp, max_grad_norm)
         got = _unravel(u, params)
@@ -169,7 +171,7 @@ def test_one_flat_adam_equals_optax_per_network(max_grad_norm):
         u_q, o_q = q_opt.update(grads.q, o_q)
         u_i, o_i = inf_opt.update(grads.inference, o_i)
         want = Params(policy=jax.tree.map(lambda x: 1e-2 * x, u_a["policy"]), q=u_q, inference=u_i,
-                      embedding=jax.tree.map(lambda x: 5e-4 * x, u_a["embedding"]))
+                      embedding=jax.tree.map(lambda x: (1e-2 if step <= switch else 5e-4) * x, u_a["embedding"]))
         assert bool(finite)
         for g_, w_ in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
             np.testing.assert_allclose(g_, w_, rtol=2e-5, atol=1e-9)

@@ -43,14 +43,52 @@ def trajectories(results: dict, name: str, npz: Path, out: Path, tag: str) -> Pa
         ax.set_yticks([])
         a3 = f" α3={p['alpha3']}" if "alpha3" in p else ""
         a1 = f"α1={p['alpha1']:g} " if "alpha1" in p else ""
-        lr = f" lr_z={p['lr_embedding']:g}" if "lr_embedding" in p else ""
-        ax.set_title(f"{a1}α2={p['alpha2']}{a3}\n{lr.strip()} seed {p['seed']}: {p['n_goals_reached']} goal(s)", fontsize=8)
+        ax.set_title(f"{a1}α2={p['alpha2']}{a3}\n{_lr(p)} seed {p['seed']}: {p['n_goals_reached']} goal(s)", fontsize=8)
     fig.suptitle(f"{name}: 100 embedding samples per task,\nmean actions ({tag})", fontsize=9)
-    return save_figure(fig, out / f"{name}-{tag}.png", dpi=110)
+    return save_figure(fig, out / f"{name}-{tag}.png", dpi=110 if len(points) <= 9 else 70)  # big grids: small files
 
 
 def _first(x):
     return x[0] if isinstance(x, list) else x
+
+
+def _lr(p: dict) -> str:
+    """The embedding's rate, with its fast-then-slow switch where one was set."""
+    if "lr_embedding" not in p:
+        return ""
+    switch = p.get("lr_embedding_switch") or 0
+    if switch >= 1e8:  # a switch never reached: p(z|t) at the policy's rate throughout
+        return "lr_z = lr_π"
+    return f"lr_z {p['lr_embedding']:g}" + (f" after {switch:g} upd" if switch > 0 else "")
+
+
+def kl_curves(results: dict, out: Path, tag: str) -> Path | None:
+    """KL(p(z|t_0) || p(z|t_j)) over training for every multi-task experiment: one small panel per
+    point (one line per j, the same colour for the same j), so that many points stay readable."""
+    panels = [(n, p) for n, e in results["experiments"].items() for p in e["points"]
+              if p.get("kl") and len(p["kl"][0]) > 1]
+    if not panels:
+        return None
+    cols = min(3, len(panels))
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.8 * cols, 2.3 * rows + 0.5), squeeze=False, sharey=True)
+    for ax in axes.flat[len(panels):]:
+        ax.axis("off")
+    for ax, (name, p) in zip(axes.flat, panels):
+        kl = np.asarray(p["kl"])  # [chunks, T, T]
+        for j in range(1, kl.shape[1]):
+            ax.plot(np.asarray(p["kl_steps"]) / 1e3, np.maximum(kl[:, 0, j], 1e-3), lw=1, color=f"C{j - 1}",
+                    label=f"KL(t0‖t{j})")
+        ax.set_yscale("log")
+        a2 = f"α2 {p['alpha2']:g} " if "alpha2" in p else ""
+        ax.set_title(f"{name}\n{a2}{_lr(p)} s{p['seed']}", fontsize=6)
+        ax.tick_params(labelsize=6)
+    axes.flat[0].legend(fontsize=6)
+    for ax in axes[-1]:
+        ax.set_xlabel("env steps (k)", fontsize=7)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("KL (nats)", fontsize=7)
+    return save_figure(fig, out / f"kl-{tag}.png", dpi=100)
 
 
 def entropy_curves(results: dict, out: Path, tag: str) -> Path | None:
@@ -64,7 +102,7 @@ def entropy_curves(results: dict, out: Path, tag: str) -> Path | None:
             if p.get("entropy"):
                 ax.plot(np.asarray(p["kl_steps"]) / 1e3, [_first(h) for h in p["entropy"]], lw=1,
                         label=f"α1 {p['alpha1']:g} α2 {p['alpha2']:g}"
-                        + (f" lr_z {p['lr_embedding']:g}" if "lr_embedding" in p else "") + f" s{p['seed']}")
+                        + f" {_lr(p)} s{p['seed']}")
         ax.set_title(name, fontsize=8)
         ax.set_xlabel("env steps (k)", fontsize=7)
         ax.set_ylabel("H[p(z|t)] (nats)", fontsize=7)
@@ -81,7 +119,7 @@ def table(results: dict) -> str:
             succ = " / ".join(f"{s:.2f}" for s in p["success"])
             ent = p.get("entropy") or []
             h = f"{_first(ent[0]):.2f} → {_first(ent[-1]):.2f}" if ent else "—"
-            rows.append(f"| {name} | {p.get('alpha1', '—')} | {p['alpha2']} | {p.get('alpha3', '—')} | {p.get('lr_embedding', '—')} "
+            rows.append(f"| {name} | {p.get('alpha1', '—')} | {p['alpha2']} | {p.get('alpha3', '—')} | {_lr(p) or '—'} "
                         f"| {p['seed']} | {succ} "
                         f"| {p['n_goals_reached']} | {p['inference_error_mean']:.3f} | {h} |")
     return "\n".join(rows)
@@ -99,6 +137,7 @@ def main():
     for name in results["experiments"]:
         print(trajectories(results, name, res_dir / f"{name}-trajectories.npz", out, args.tag))
     print(entropy_curves(results, out, args.tag))
+    print(kl_curves(results, out, args.tag))
     print(table(results))
 
 

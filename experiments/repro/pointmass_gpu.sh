@@ -33,10 +33,11 @@ for stage in $STAGES; do
             --grid alpha2=0.1 seed=0,1,2,3,4,5 --tag=-long ;;
     alpha)
         $P --only 4goal-bernoulli $S --grid lr_embedding=1e-5 alpha1=0.01,2.0,5.0 alpha2=0.03,0.1,0.2 seed=0,1,2 --tag=-alpha ;;
-    leftright)
-        $P --only leftright-inference,leftright-noinference $S --grid lr_embedding=1e-5,3e-4 seed=0,1,2 ;;
+    leftright)  # slow from the start, fast-then-slow (2k / 8k updates at lr_policy), shared rate (results.md 3)
+        $P --only leftright-inference,leftright-noinference $S lr_embedding=1e-5 \
+            --grid lr_embedding_switch=0,2000,8000,1e9 seed=0,1,2 ;;
     dup)
-        $P --only 4task-dup $S --grid lr_embedding=1e-5,3e-4 alpha2=0.01,0.1 seed=0,1,2 ;;
+        $P --only 4task-dup $S lr_embedding=1e-5 --grid lr_embedding_switch=0,2000,1e9 alpha2=0.01,0.1 seed=0,1,2 ;;
     *)
         echo "unknown stage $stage (lremb gauss-long alpha leftright dup)" >&2; exit 2 ;;
     esac

@@ -58,6 +58,7 @@ class Config:
     lr_q: float = 1e-4
     lr_inference: float = 1e-4
     lr_embedding: float = 0.0  # Adam step of p(z|t); 0 = lr_policy (one actor optimiser, Table 1)
+    lr_embedding_switch: float = 0.0  # updates at lr_policy before p(z|t) moves to lr_embedding (0: from the start)
     max_grad_norm: float = 0.0  # 0 = no clipping
     target_update: str = "polyak"  # or "copy"
     tau: float = 0.005  # Polyak rate
@@ -98,7 +99,7 @@ _POSITIVE = (
     "total_env_steps", "latent_dim", "temperature", "num_envs", "replay_capacity", "batch_size", "seq_len",
     "updates_per_iter", "chunk_iters", "target_period", "eval_episodes", "eval_samples", "checkpoint_keep", "lr_policy", "lr_q", "lr_inference",
 )
-_NON_NEGATIVE = ("devices", "checkpoint_every", "eval_every", "z_period", "episode_length", "history", "learning_starts", "alpha1", "alpha2", "alpha3", "max_grad_norm", "seed", "lr_embedding")
+_NON_NEGATIVE = ("devices", "checkpoint_every", "eval_every", "z_period", "episode_length", "history", "learning_starts", "alpha1", "alpha2", "alpha3", "max_grad_norm", "seed", "lr_embedding", "lr_embedding_switch")
 
 
 _INT_LIMIT = 2**31  # ints end up as int32 on the device (and seed in PRNGKey)

@@ -54,7 +54,7 @@ def hparams_from(config: Config) -> HParams:
     return HParams(
         alpha1=f(config.alpha1), alpha2=f(config.alpha2), alpha3=f(config.alpha3),
         lr_policy=f(config.lr_policy), lr_q=f(config.lr_q), lr_inference=f(config.lr_inference),
-        lr_embedding=f(config.lr_embedding), tau=f(config.tau),
+        lr_embedding=f(config.lr_embedding), lr_embedding_switch=f(config.lr_embedding_switch), tau=f(config.tau),
     )
 
 
@@ -126,7 +126,7 @@ def adam_step(grads: Params, state: AdamState, hp: HParams, max_grad_norm: float
     """One Adam step of all four networks on one flat vector (one concatenation, one fused
     elementwise update, instead of three optimisers' chains per leaf). Equals optax's
     `chain(clip_by_global_norm, adam(lr))` per group: actor (policy + embedding, the embedding's
-    step scaled by lr_embedding / lr_policy when lr_embedding > 0), Q, inference.
+    step at lr_embedding when it is > 0, from step lr_embedding_switch + 1 on), Q, inference.
 
     Returns (the flat step, in `_ravel`'s layout; the new state; finite): finite is False when
     any gradient is non-finite; the caller then keeps the old state and applies nothing."""
@@ -143,7 +143,8 @@ def adam_step(grads: Params, state: AdamState, hp: HParams, max_grad_norm: float
     mu = _ADAM_B1 * state.mu + (1.0 - _ADAM_B1) * g
     nu = _ADAM_B2 * state.nu + (1.0 - _ADAM_B2) * g * g
     t = count.astype(jnp.float32)
-    emb_lr = jnp.where(hp.lr_embedding > 0, hp.lr_embedding, hp.lr_policy)
+    slow = (hp.lr_embedding > 0) & (t > hp.lr_embedding_switch)  # after `switch` steps at lr_policy
+    emb_lr = jnp.where(slow, hp.lr_embedding, hp.lr_policy)
     lr = _per_network([hp.lr_policy, hp.lr_q, hp.lr_inference, emb_lr], sizes)
     u = -lr * (mu / (1.0 - _ADAM_B1**t)) / (jnp.sqrt(nu / (1.0 - _ADAM_B2**t)) + _ADAM_EPS)
     return u, AdamState(mu=mu, nu=nu, count=count), finite

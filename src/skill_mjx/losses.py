@@ -45,6 +45,7 @@ class HParams:
     lr_q: jax.Array
     lr_inference: jax.Array
     lr_embedding: jax.Array  # 0 = lr_policy
+    lr_embedding_switch: jax.Array  # updates at lr_policy before lr_embedding applies (a fast-then-slow schedule)
     tau: jax.Array  # Polyak rate of the target Q
 
 
