@@ -198,12 +198,9 @@ def table(rows: list[dict], soaks: list[dict], sources: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _row_key(r: dict):
+def _key(r: dict):
+    """Rows and soaks are both keyed by (family, envs)."""
     return r["family"], r["envs"]
-
-
-def _soak_key(s: dict):
-    return s["family"], s["envs"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -222,7 +219,6 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     rows, soaks, skipped = [], [], []
-
     t_start = time.perf_counter()
 
     here = f"this run (jax {jax.__version__}, python {platform.python_version()})"
@@ -233,11 +229,11 @@ def main(argv: list[str] | None = None) -> int:
     prior_rows, prior_soaks = [], []
     for path in args.merge:
         prior = json.loads(path.read_text())
-        prior_rows = merge(prior_rows, prior["rows"], _row_key)
-        prior_soaks = merge(prior_soaks, prior["soaks"], _soak_key)
+        prior_rows = merge(prior_rows, prior["rows"], _key)
+        prior_soaks = merge(prior_soaks, prior["soaks"], _key)
 
     def write():  # after every measurement: a run cut short keeps what it measured
-        text = table(merge(prior_rows, rows, _row_key), merge(prior_soaks, soaks, _soak_key), sources) + "".join(f"\nnot run (budget): {s}\n" for s in skipped)
+        text = table(merge(prior_rows, rows, _key), merge(prior_soaks, soaks, _key), sources) + "".join(f"\nnot run (budget): {s}\n" for s in skipped)
         args.out.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.out.with_suffix(".tmp")
         tmp.write_text(text)

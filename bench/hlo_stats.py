@@ -121,7 +121,7 @@ def launches(comps, name: str, loops: list, ops: dict, depth: int = 0, weight: f
             count("conditional")
             for k, v in kinds.items():
                 count(k, v)
-            loops.append({"depth": depth, "conditional": len(branches)})
+            loops.append({"depth": depth, "conditional": len(branches), "launches": cost})
         elif op == "call":
             total += sum(launches(comps, c, loops, ops, depth, weight) for c in _called(rest, "to_apply"))
         else:
@@ -144,6 +144,8 @@ def chunk_stats(text: str) -> dict:
         "launches_per_iteration": main["launches_per_trip"] if main else None,
         "while_loops": sum("trip_count" in lp for lp in loops),
         "conditionals": sum("conditional" in lp for lp in loops),
+        # launches of one execution of each conditional's dearest branch (the learner's update block)
+        "conditional_launches": [round(lp["launches"]) for lp in loops if "conditional" in lp],
         "launches_by_kind_per_chunk": dict(sorted(((k, round(v)) for k, v in ops.items()), key=lambda kv: -kv[1])),
         "inner_loops": sorted(((lp.get("trip_count"), round(lp.get("launches_per_trip", 0))) for lp in inner if "trip_count" in lp),
                               key=lambda x: -(x[0] or 1) * x[1]),

@@ -15,7 +15,7 @@ import env_speed  # noqa: E402
 def test_env_speed_merge_keeps_earlier_rows_and_replaces_remeasured_ones():
     prior = [{"family": "a", "envs": 1, "v": "old"}, {"family": "b", "envs": 1, "v": "old"}]
     new = [{"family": "b", "envs": 1, "v": "new"}, {"family": "b", "envs": 4, "v": "new"}]
-    merged = env_speed.merge(prior, new, env_speed._row_key)
+    merged = env_speed.merge(prior, new, env_speed._key)
     assert [(r["family"], r["envs"], r["v"]) for r in merged] == [("a", 1, "old"), ("b", 1, "new"), ("b", 4, "new")]
 
 

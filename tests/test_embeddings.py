@@ -112,3 +112,16 @@ def test_spec_rejects_bad_values():
         EmbeddingSpec("categorical", 3)
     with pytest.raises(ValueError, match="temperature"):
         EmbeddingSpec("bernoulli", 3, 0.0)
+
+
+@pytest.mark.parametrize("dist", [Gaussian(jnp.array([[0.5, -1.0]]), jnp.array([[-1.0, 0.0]])),
+                                  RelaxedBernoulli(jnp.array([[0.3, -2.0]]), 0.5)])
+def test_n_samples_in_one_draw_are_independent_draws_of_the_same_distribution(dist):
+    """sample(key, n): n samples along a new leading axis, each distributed as sample(key')
+    (means over 20,000 against single draws over 20,000 keys), and not copies of each other."""
+    many = dist.sample(jax.random.PRNGKey(0), 20_000)  # [n, 1, 2]
+    single = jax.vmap(dist.sample)(jax.random.split(jax.random.PRNGKey(1), 20_000))
+    assert many.shape == (20_000,) + dist.sample(jax.random.PRNGKey(2)).shape
+    np.testing.assert_allclose(many.mean(0), single.mean(0), atol=0.03)
+    np.testing.assert_allclose(many.std(0), single.std(0), atol=0.03)
+    assert float(jnp.abs(many[0] - many[1]).max()) > 0

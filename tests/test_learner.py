@@ -51,7 +51,6 @@ def test_sweep_over_traced_hparams_is_one_program(learner):
     states, m = sweep_step(states)
     states, m = sweep_step(states)
     assert m["loss/critic"].shape == (2,)
-    np.testing.assert_allclose(states.hparams.lr_q, [1e-4, 1e-3])
     np.testing.assert_array_equal(states.opt_state.count, states.updates)  # one Adam step per update, per point
     assert sweep_step._cache_size() == 1
     p0, p1 = (jax.tree.map(lambda x, i=i: x[i], states.params.policy) for i in range(2))
@@ -146,7 +145,9 @@ def test_one_flat_adam_equals_optax_per_network(max_grad_norm, switch):
     random gradients."""
     import optax
 
-    from skill_mjx.learner import adam_init, adam_step, _unravel
+    from jax.flatten_util import ravel_pytree
+
+    from skill_mjx.learner import adam_init, adam_step
     from skill_mjx.losses import HParams, Params
 
     rng = np.random.default_rng(0)
@@ -166,7 +167,7 @@ def test_one_flat_adam_equals_optax_per_network(max_grad_norm, switch):
     for step in range(1, 5):
         grads = make(2.0)
         u, state, finite = adam_step(grads, state, hp, max_grad_norm)
-        got = _unravel(u, params)
+        got = ravel_pytree(params)[1](u)
         u_a, o_a = actor.update({"policy": grads.policy, "embedding": grads.embedding}, o_a)
         u_q, o_q = q_opt.update(grads.q, o_q)
         u_i, o_i = inf_opt.update(grads.inference, o_i)

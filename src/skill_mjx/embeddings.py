@@ -42,6 +42,10 @@ def params_size(kind: str, dim: int) -> int:
     raise ValueError(f"unknown embedding kind {kind!r}; choose one of {KINDS}")
 
 
+def _shape(n: int | None, like: jax.Array) -> tuple:
+    return like.shape if n is None else (n,) + like.shape
+
+
 @struct.dataclass
 class Gaussian:
     mean: jax.Array  # [..., d]
@@ -51,8 +55,9 @@ class Gaussian:
     def _dist(self):
         return distrax.MultivariateNormalDiag(self.mean, jnp.exp(self.log_std))
 
-    def sample(self, key: jax.Array) -> jax.Array:
-        eps = jax.random.normal(key, self.mean.shape, self.mean.dtype)
+    def sample(self, key: jax.Array, n: int | None = None) -> jax.Array:
+        """One reparameterised sample; with `n`, n of them along a new leading axis (one draw)."""
+        eps = jax.random.normal(key, _shape(n, self.mean), self.mean.dtype)
         return self.mean + jnp.exp(self.log_std) * eps
 
     def log_prob(self, z: jax.Array) -> jax.Array:
@@ -77,8 +82,8 @@ class RelaxedBernoulli:
     def _bernoulli(self):
         return distrax.Independent(distrax.Bernoulli(logits=self.logits), 1)
 
-    def sample(self, key: jax.Array) -> jax.Array:
-        u = jax.random.uniform(key, self.logits.shape, self.logits.dtype, minval=_EPS, maxval=1.0 - _EPS)
+    def sample(self, key: jax.Array, n: int | None = None) -> jax.Array:
+        u = jax.random.uniform(key, _shape(n, self.logits), self.logits.dtype, minval=_EPS, maxval=1.0 - _EPS)
         noise = jnp.log(u) - jnp.log1p(-u)  # Logistic(0, 1)
         # Clipped so that samples stay strictly inside (0, 1) in float32.
         return jnp.clip(jax.nn.sigmoid((self.logits + noise) / self.temperature), _EPS, 1.0 - _EPS)
@@ -125,8 +130,8 @@ class Constant:
 
     value: jax.Array  # [..., d]
 
-    def sample(self, key: jax.Array) -> jax.Array:
-        return self.value
+    def sample(self, key: jax.Array, n: int | None = None) -> jax.Array:
+        return self.value if n is None else jnp.broadcast_to(self.value, _shape(n, self.value))
 
     def log_prob(self, z: jax.Array) -> jax.Array:
         return jnp.zeros(z.shape[:-1], z.dtype)

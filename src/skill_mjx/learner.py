@@ -17,6 +17,7 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 from flax import struct
+from jax.flatten_util import ravel_pytree
 
 from skill_mjx import networks as nw
 from skill_mjx.config import Config, ConfigError
@@ -88,11 +89,9 @@ class AdamState:
     count: jax.Array  # int32 steps taken
 
 
-_ORDER = ("policy", "q", "inference", "embedding")  # the flat vector's layout
-
-
 def _sizes(params: Params) -> list[int]:
-    return [sum(x.size for x in jax.tree.leaves(getattr(params, name))) for name in _ORDER]
+    """Parameters per network, in `ravel_pytree(params)`'s order (the fields of `Params`)."""
+    return [sum(x.size for x in jax.tree.leaves(getattr(params, f.name))) for f in dataclasses.fields(Params)]
 
 
 def _per_network(values, sizes: list[int]) -> jax.Array:
@@ -100,25 +99,8 @@ def _per_network(values, sizes: list[int]) -> jax.Array:
     return jnp.concatenate([jnp.full((n,), v, jnp.float32) for v, n in zip(values, sizes)])
 
 
-def _ravel(params: Params) -> jax.Array:
-    leaves = [jnp.ravel(x) for name in _ORDER for x in jax.tree.leaves(getattr(params, name))]
-    return jnp.concatenate(leaves) if leaves else jnp.zeros((0,))
-
-
-def _unravel(flat: jax.Array, like: Params) -> Params:
-    out, at = {}, 0
-    for name in _ORDER:
-        leaves, treedef = jax.tree.flatten(getattr(like, name))
-        parts = []
-        for x in leaves:
-            parts.append(flat[at : at + x.size].reshape(x.shape))
-            at += x.size
-        out[name] = jax.tree.unflatten(treedef, parts)
-    return Params(**out)
-
-
 def adam_init(params: Params) -> AdamState:
-    zeros = jnp.zeros_like(_ravel(params))
+    zeros = jnp.zeros_like(ravel_pytree(params)[0])
     return AdamState(mu=zeros, nu=zeros, count=jnp.zeros((), jnp.int32))
 
 
@@ -128,10 +110,10 @@ def adam_step(grads: Params, state: AdamState, hp: HParams, max_grad_norm: float
     `chain(clip_by_global_norm, adam(lr))` per group: actor (policy + embedding, the embedding's
     step at lr_embedding when it is > 0, from step lr_embedding_switch + 1 on), Q, inference.
 
-    Returns (the flat step, in `_ravel`'s layout; the new state; finite): finite is False when
-    any gradient is non-finite; the caller then keeps the old state and applies nothing."""
+    Returns (the flat step, in `ravel_pytree(grads)`'s layout; the new state; finite): finite is
+    False when any gradient is non-finite; the caller then keeps the old state and applies nothing."""
     sizes = _sizes(grads)
-    g = _ravel(grads)
+    g = ravel_pytree(grads)[0]
     ends = [sum(sizes[: i + 1]) for i in range(len(sizes))]
     sq = [jnp.sum(jnp.square(g[e - n : e])) for n, e in zip(sizes, ends)]  # per network, static slices
     finite = jnp.isfinite(sum(sq))
@@ -244,7 +226,7 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
         ok = finite & ready
         u = jnp.where(ok, u, 0.0)  # one select over the flat step instead of one per leaf
         new_opt = jax.tree.map(lambda a, b: jnp.where(ok, a, b), new_opt, ts.opt_state)
-        new_params = jax.tree.map(jnp.add, p, _unravel(u, p))
+        new_params = jax.tree.map(jnp.add, p, ravel_pytree(p)[1](u))
         updates = ts.updates + ok.astype(jnp.int32)
         if config.target_update == "polyak":
             target = jax.tree.map(lambda t, q: jnp.where(ready, t + hp.tau * (q - t), t), ts.target_q, new_params.q)

@@ -133,12 +133,11 @@ def make_loss(nets: Networks):
         z, task = win.z[:, cur], win.task[:, cur]  # [B, N, d], [B, N]
         mask = sequence_mask(win, H, N)  # [B, N]
         seg = jax.vmap(lambda o, e: segments(o, e, H, N))(obs_all, win.ep_step)  # [B, N, H+1, obs]
-        p_sg = jax.tree.map(sg, params)
 
         # Fresh embedding samples: z_v for bootstrapping where z is redrawn at s_{t+1}
         # (no gradient), z_new for the SVG step (reparameterised, gradient reaches φ).
         emb = nets.embed(params.embedding, task)
-        z_fresh, z_new = jnp.unstack(nets.embed(params.embedding, jnp.stack([task, task])).sample(k_z))
+        z_fresh, z_new = emb.sample(k_z, 2)
         z_fresh = sg(z_fresh)
         z_next_drawn = win.z_drawn[:, H + 1 : H + N + 1] * (1.0 - win.boundary[:, cur])  # [B, N]
         z_v = jnp.where(z_next_drawn[..., None] > 0, z_fresh, z)
@@ -154,7 +153,7 @@ def make_loss(nets: Networks):
         # One vmapped Q call over four parameter sets: online Q(s,a) (critic), online Q
         # without parameter gradient at (s, a_new, z_new) (SVG), target Q'(s_{t+1}, a_n)
         # and Q'(s_t, a_t) (Retrace).
-        q_params = jax.tree.map(lambda *x: jnp.stack(x), params.q, p_sg.q, target_q, target_q)
+        q_params = jax.tree.map(lambda q, t: jnp.stack([q, sg(q), t, t]), params.q, target_q)
         q_all = jax.vmap(lambda p, o, a, zz: nets.q_value(p, o, a, zz, task))(
             q_params, jnp.stack([obs, obs, next_obs, obs]), jnp.stack([act, a_new, a_n, act]),
             jnp.stack([z, z_new, z_v, z]),
@@ -171,7 +170,7 @@ def make_loss(nets: Networks):
         r_hat = win.reward[:, cur] + hp.alpha2 * log_q - hp.alpha3 * logp_fresh  # [B, N]
         # Trace weights c_t (t = 1..N-1): π/b for the action, p/b for z once per draw.
         log_pi = nw.tanh_gaussian_log_prob(act_raw, mean, log_std)
-        log_pz = nets.embed(p_sg.embedding, task).log_prob(z)
+        log_pz = sg(emb.log_prob(z))
         z_weight = win.z_drawn[:, cur] if nets.trace_z_ratio == "per_draw" else 1.0
         log_rho = log_pi - win.logb_a[:, cur] + z_weight * (log_pz - win.logb_z[:, cur])
         cut = (win.boundary[:, H : H + N - 1] > 0) | (win.valid[:, H + 1 : H + N] < 1)

@@ -72,7 +72,7 @@ class ReplayState:
     data: jax.Array  # [rows, num_envs, F] float32: every Transition field packed (`layout`)
     head: jax.Array  # int32: next row to write
     count: jax.Array  # int32: rows written so far (saturates at rows)
-    layout: tuple = struct.field(pytree_node=False, default=())  # ((shape, dtype name) per field)
+    layout: tuple = struct.field(pytree_node=False)  # ((shape, dtype name) per field), static
 
     def rows(self) -> Transition:
         """The whole buffer as a `Transition`, leaves [rows, num_envs, ...]."""
