@@ -1,6 +1,7 @@
 # Reproduction on the GPU (docs/results.md): paper Fig. 2 left/middle, gaussian embedding,
 # 3 alpha2 values x 3 seeds as one vmapped program:  python -m skill_mjx sweep --exp experiments/gpu-pointmass-4goal-gaussian.yaml
 base: pointmass-4goal.yaml
+lr_policy: 3.0e-4  # the rate its GPU results (docs/results.md §1-GPU) were run at
 num_envs: 256
 batch_size: 256
 updates_per_iter: 1

@@ -7,7 +7,7 @@ total_env_steps: 50000
 num_envs: 16
 batch_size: 32
 chunk_iters: 125
-lr_policy: 3.0e-4
+lr_policy: 1.0e-4  # steadier than 3e-4 across seeds (sweep-pointmass-4goal-lr.yaml)
 lr_q: 1.0e-3
 lr_inference: 1.0e-3
 tau: 0.02

@@ -178,3 +178,31 @@ def test_one_flat_adam_equals_optax_per_network(max_grad_norm, switch):
             np.testing.assert_allclose(g_, w_, rtol=2e-5, atol=1e-9)
     bad = jax.tree.map(lambda x: x.at[0].set(jnp.nan), make(1.0))
     assert not bool(adam_step(bad, state, hp, max_grad_norm)[2])
+
+
+def test_bfloat16_compute_matches_float32_and_trains():
+    """compute_dtype=bfloat16: same parameters (float32) and output dtypes as float32, outputs
+    within bfloat16's rounding (8 bits of mantissa) of the float32 networks', and a chunk learns."""
+    cfg32, cfg16 = Config(**TINY), Config(**TINY, compute_dtype="bfloat16")
+    env = envs.make(cfg32.task)
+    l32, l16 = make_train_step(cfg32, env, donate=False), make_train_step(cfg16, env, donate=False)
+    ts = l32.init(jax.random.PRNGKey(0), hparams_from(cfg32))
+    assert jax.tree.map(lambda x: x.dtype, ts.params) == jax.tree.map(
+        lambda x: x.dtype, l16.init(jax.random.PRNGKey(0), hparams_from(cfg16)).params)
+    obs = jax.random.normal(jax.random.PRNGKey(1), (64, env.obs_size))
+    z = jax.random.normal(jax.random.PRNGKey(2), (64, l32.nets.z_dim))
+    act = jnp.tanh(jax.random.normal(jax.random.PRNGKey(3), (64, env.action_size)))
+    task = jnp.zeros((64,), jnp.int32)
+    q32, q16 = (lr.nets.q_value(ts.params.q, obs, act, z, task) for lr in (l32, l16))
+    m32, m16 = (lr.nets.policy.apply(ts.params.policy, obs, z)[0] for lr in (l32, l16))
+    assert q16.dtype == m16.dtype == jnp.float32
+    for a, b in ((q32, q16), (m32, m16)):
+        scale = float(jnp.max(jnp.abs(a)))
+        err = float(jnp.max(jnp.abs(a - b)))
+        assert 0.0 < err < 0.03 * scale  # really computed in bfloat16, and close
+    ts16 = l16.init(jax.random.PRNGKey(0), hparams_from(cfg16))
+    for _ in range(2):
+        ts16, m = l16.step(ts16)
+    assert int(ts16.updates) > 0 and float(m["learner/skipped_updates"]) == 0.0
+    assert np.isfinite(float(m["loss/critic"])) and all(
+        bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(ts16.params))

@@ -69,6 +69,7 @@ class Config:
     inference_hidden: tuple[int, ...] = (100, 100)
     inference_action: bool = True  # q(z|a, s^H) (Eq. 3); False: q(z|s^H), states only (Fig. 1)
     normalize_obs: bool = True
+    compute_dtype: str = "float32"  # hidden layers' arithmetic; "bfloat16": mixed precision (params, outputs, losses f32)
     # evaluation (fixed protocol, skill_mjx.evaluation) and output
     eval_every: int = 20_000  # env steps between evaluations; 0 = only at the end
     eval_episodes: int = 4  # episodes per embedding sample
@@ -94,6 +95,7 @@ _CHOICES = {
     "embedding": ("gaussian", "bernoulli", "taskid", "none"),
     "trace_z_ratio": ("per_draw", "every_step"),
     "target_update": ("polyak", "copy"),
+    "compute_dtype": ("float32", "bfloat16"),
 }
 _POSITIVE = (
     "total_env_steps", "latent_dim", "temperature", "num_envs", "replay_capacity", "batch_size", "seq_len",

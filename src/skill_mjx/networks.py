@@ -25,16 +25,20 @@ POLICY_LOG_STD_MIN, POLICY_LOG_STD_MAX = -5.0, 2.0
 
 
 class MLP(nn.Module):
+    """Hidden layers compute in `dtype` (float32, or bfloat16 for mixed precision); the
+    parameters and the output layer stay float32, so outputs are float32 either way."""
+
     hidden: Sequence[int]
     out: int
     final_scale: float = 1.0
+    dtype: str = "float32"
 
     @nn.compact
     def __call__(self, x):
         for h in self.hidden:
-            x = nn.elu(nn.Dense(h)(x))
+            x = nn.elu(nn.Dense(h, dtype=jnp.dtype(self.dtype))(x))
         init = nn.initializers.variance_scaling(self.final_scale, "fan_in", "uniform")
-        return nn.Dense(self.out, kernel_init=init)(x)
+        return nn.Dense(self.out, kernel_init=init, dtype=jnp.float32)(x)
 
 
 class Policy(nn.Module):
@@ -42,10 +46,11 @@ class Policy(nn.Module):
 
     hidden: Sequence[int]
     action_size: int
+    dtype: str = "float32"
 
     @nn.compact
     def __call__(self, obs, z):
-        out = MLP(self.hidden, 2 * self.action_size, final_scale=0.01)(jnp.concatenate([obs, z], -1))
+        out = MLP(self.hidden, 2 * self.action_size, final_scale=0.01, dtype=self.dtype)(jnp.concatenate([obs, z], -1))
         mean, log_std = jnp.split(out, 2, axis=-1)
         return mean, jnp.clip(log_std, POLICY_LOG_STD_MIN, POLICY_LOG_STD_MAX)
 
@@ -54,11 +59,12 @@ class QNetwork(nn.Module):
     """Q(s,a;z,t) -> scalar."""
 
     hidden: Sequence[int]
+    dtype: str = "float32"
 
     @nn.compact
     def __call__(self, obs, action, z, task_onehot):
         x = jnp.concatenate([obs, action, z, task_onehot], -1)
-        return MLP(self.hidden, 1)(x)[..., 0]
+        return MLP(self.hidden, 1, dtype=self.dtype)(x)[..., 0]
 
 
 class Inference(nn.Module):
@@ -69,6 +75,7 @@ class Inference(nn.Module):
     hidden: Sequence[int]
     params_size: int
     use_action: bool = True
+    dtype: str = "float32"
 
     @nn.compact
     def __call__(self, segment, action):
@@ -76,7 +83,7 @@ class Inference(nn.Module):
             return jnp.zeros(action.shape[:-1] + (0,))
         flat = segment.reshape(segment.shape[:-2] + (-1,))
         x = jnp.concatenate([flat, action], -1) if self.use_action else flat
-        return MLP(self.hidden, self.params_size)(x)
+        return MLP(self.hidden, self.params_size, dtype=self.dtype)(x)
 
 
 class Embedding(nn.Module):

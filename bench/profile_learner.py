@@ -1,0 +1,146 @@
+#!/usr/bin/env python
+"""Where the time of one learner update goes on the GPU: a device trace of the learner alone.
+
+Builds the learner micro-benchmark's program (`bench.py` section `learner`: a 16-env null env,
+`--updates` updates per iteration, replay pre-filled), runs it under `jax.profiler.trace`, and
+reads the trace back (`jax.profiler.ProfileData`): the kernels on the GPU's streams, their
+durations and the gaps between them. Per update it reports
+
+* kernels, and the GPU's busy time (the union of kernel intervals) against the wall time: a busy
+  fraction near 1 means the update is bound by the kernels themselves (make them fewer or
+  cheaper); a low one means the GPU waits between kernels (launches, loop read-backs, syncs);
+* the median kernel and the median gap between consecutive kernels;
+* the kernels that take the most time, by name.
+
+    python bench/profile_learner.py [--batch 256] [--updates 50] [--chunks 3] [--json out.json]
+                                    [--trace-dir DIR] [--matmul-dtype bfloat16]
+
+On a CPU there are no device streams; the script then says so and reports the wall time only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import statistics
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+sys.path.insert(0, str(ROOT / "bench"))
+
+
+def _union(intervals: list[tuple[float, float]]) -> float:
+    """Total length covered by [start, end) intervals (ns)."""
+    total, cur_s, cur_e = 0.0, None, None
+    for s, e in sorted(intervals):
+        if cur_e is None or s > cur_e:
+            if cur_e is not None:
+                total += cur_e - cur_s
+            cur_s, cur_e = s, e
+        else:
+            cur_e = max(cur_e, e)
+    if cur_e is not None:
+        total += cur_e - cur_s
+    return total
+
+
+def stream_kernels(path: str) -> dict[str, list[tuple[str, float, float]]]:
+    """{device plane: [(kernel name, start ns, end ns)]} from the stream lines of a trace."""
+    from jax.profiler import ProfileData
+
+    data = ProfileData.from_file(path)
+    out: dict[str, list] = {}
+    for plane in data.planes:
+        if not plane.name.startswith("/device:"):
+            continue
+        ev = [(e.name, e.start_ns, e.end_ns) for line in plane.lines if line.name.startswith("Stream")
+              for e in line.events]
+        if ev:
+            out[plane.name] = ev
+    return out
+
+
+def summarise(kernels: list[tuple[str, float, float]], updates: int, top: int = 15) -> dict:
+    kernels = sorted(kernels, key=lambda k: k[1])
+    durs = [e - s for _, s, e in kernels]
+    gaps = [max(0.0, kernels[i + 1][1] - kernels[i][2]) for i in range(len(kernels) - 1)]
+    span = kernels[-1][2] - kernels[0][1]
+    busy = _union([(s, e) for _, s, e in kernels])
+    by_name: dict[str, list[float]] = defaultdict(list)
+    for (name, s, e) in kernels:
+        by_name[name].append(e - s)
+    heavy = sorted(by_name.items(), key=lambda kv: -sum(kv[1]))[:top]
+    return {
+        "kernels": len(kernels),
+        "kernels_per_update": len(kernels) / updates,
+        "span_us_per_update": span / 1e3 / updates,
+        "busy_us_per_update": busy / 1e3 / updates,
+        "busy_frac": busy / span if span > 0 else None,
+        "kernel_us_median": statistics.median(durs) / 1e3,
+        "gap_us_median": statistics.median(gaps) / 1e3 if gaps else None,
+        "top": [{"name": n[:120], "count_per_update": len(d) / updates, "us_per_update": sum(d) / 1e3 / updates,
+                 "share_of_busy": sum(d) / busy if busy else None} for n, d in heavy],
+    }
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--batch", type=int, default=256)
+    p.add_argument("--updates", type=int, default=50, help="updates per iteration (the benchmark's 50)")
+    p.add_argument("--chunk-iters", type=int, default=10)
+    p.add_argument("--chunks", type=int, default=3, help="chunks traced after warm-up")
+    p.add_argument("--trace-dir", default=None, help="keep the trace here (default: a temporary folder)")
+    p.add_argument("--json", default=None)
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="extra Config fields (e.g. matmul_dtype=bfloat16)")
+    a = p.parse_args(argv)
+
+    import jax
+
+    from bench import bench_config, null_env
+    from skill_mjx.config import from_dict, parse_overrides
+    from skill_mjx.learner import hparams_from, make_train_step
+
+    env = null_env()
+    cfg = from_dict(parse_overrides(a.set), base=bench_config("null", 16, a.batch, a.updates, a.chunk_iters, learning_starts=0))
+    learner = make_train_step(cfg, env)
+    ts = learner.init(jax.random.PRNGKey(0), hparams_from(cfg))
+    step = learner.step.lower(ts).compile()
+    for _ in range(50):  # warm-up until every iteration learns
+        ts, m = step(ts)
+        if float(m["learner/ready_frac"]) >= 1.0:
+            break
+    ts, m = step(ts)
+    jax.block_until_ready(ts)
+    u0 = int(ts.updates)
+    trace_dir = a.trace_dir or tempfile.mkdtemp(prefix="skill_mjx_trace_")
+    t = time.perf_counter()
+    with jax.profiler.trace(trace_dir):
+        for _ in range(a.chunks):
+            ts, m = step(ts)
+        jax.block_until_ready(ts)
+    wall = time.perf_counter() - t
+    updates = int(ts.updates) - u0
+    rec = {"backend": jax.default_backend(), "device": str(jax.devices()[0].device_kind), "batch": a.batch,
+           "seq_len": cfg.seq_len, "updates_per_iter": a.updates, "chunk_iters": a.chunk_iters,
+           "updates_traced": updates, "wall_us_per_update_traced": wall / updates * 1e6, "overrides": a.set}
+    files = sorted(glob.glob(f"{trace_dir}/**/*.xplane.pb", recursive=True))
+    planes = stream_kernels(files[-1]) if files else {}
+    if not planes:
+        rec["note"] = "no device streams in the trace (CPU backend): wall time only"
+    for name, ks in planes.items():
+        rec[name] = summarise(ks, updates)
+    text = json.dumps(rec, indent=1)
+    print(text)
+    if a.json:
+        Path(a.json).write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
