@@ -118,3 +118,5 @@ def test_packed_storage_gives_back_every_field_exactly_with_its_dtype():
     np.testing.assert_array_equal(state.with_rows(big).rows().ep_step, big.ep_step)
     with pytest.raises(ValueError, match="batch shapes"):
         replay.add(state, jax.tree.map(lambda x: x[:2], row(0)))
+    with pytest.raises(ValueError, match="task is float32, buffer holds int32"):  # no silent cast
+        replay.add(state, row(0).replace(task=jnp.full((E,), 1.7)))

@@ -150,6 +150,11 @@ def make_replay(capacity: int, num_envs: int, seq_len: int, history: int, batch_
         got = [tuple(jnp.shape(getattr(batch, f))) for f in _FIELDS]
         if got != want:
             raise ValueError(f"replay.add: batch shapes {dict(zip(_FIELDS, got))} are not the buffer's {dict(zip(_FIELDS, want))}")
+        dtypes = {f: jnp.asarray(getattr(batch, f)).dtype.name for f in _FIELDS}
+        wrong = {f: (d, dt) for (f, d), (_, dt) in zip(dtypes.items(), state.layout) if d != dt}
+        if wrong:  # a silent cast would store e.g. a float task id truncated
+            raise ValueError("replay.add: field dtypes differ from the buffer's: "
+                             + ", ".join(f"{f} is {d}, buffer holds {dt}" for f, (d, dt) in wrong.items()))
         data = jax.lax.dynamic_update_index_in_dim(state.data, pack(batch, state.layout, lead=1), state.head, 0)
         return state.replace(data=data, head=(state.head + 1) % rows, count=jnp.minimum(state.count + 1, rows))
 
