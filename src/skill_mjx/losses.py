@@ -150,16 +150,15 @@ def make_loss(nets: Networks):
         logp_fresh, a_n = sg(logp_all[0]), sg(a_all[1])  # no gradient: they only enter targets
         a_new, logp_new = a_all[2], logp_all[2]
 
-        # One vmapped Q call over four parameter sets: online Q(s,a) (critic), online Q
-        # without parameter gradient at (s, a_new, z_new) (SVG), target Q'(s_{t+1}, a_n)
-        # and Q'(s_t, a_t) (Retrace).
-        q_params = jax.tree.map(lambda q, t: jnp.stack([q, sg(q), t, t]), params.q, target_q)
-        q_all = jax.vmap(lambda p, o, a, zz: nets.q_value(p, o, a, zz, task))(
-            q_params, jnp.stack([obs, obs, next_obs, obs]), jnp.stack([act, a_new, a_n, act]),
-            jnp.stack([z, z_new, z_v, z]),
-        )
-        q_online, q_new, v_next, q_target_sa = jnp.unstack(q_all)  # each [B, N]
-        v_next, q_target_sa = sg(v_next), sg(q_target_sa)
+        # Q in two vmapped calls over two parameter sets each: with gradient, online Q(s,a)
+        # (critic) and online Q without parameter gradient at (s, a_new, z_new) (SVG); without,
+        # target Q'(s_{t+1}, a_n) and Q'(s_t, a_t) (Retrace). Kept apart so that the backward
+        # pass runs over the first pair only (in one call of four it ran over all four).
+        q_of = jax.vmap(lambda p, o, a, zz: nets.q_value(p, o, a, zz, task))
+        q_online, q_new = jnp.unstack(q_of(jax.tree.map(lambda q: jnp.stack([q, sg(q)]), params.q),
+                                           jnp.stack([obs, obs]), jnp.stack([act, a_new]), jnp.stack([z, z_new])))
+        v_next, q_target_sa = jnp.unstack(sg(q_of(jax.tree.map(lambda t: jnp.stack([t, t]), target_q),
+                                                  jnp.stack([next_obs, obs]), jnp.stack([a_n, act]), jnp.stack([z_v, z]))))
 
         # Inference q(z|a, s^H): one call; its value enters the reward without gradient.
         log_q_live = nets.infer(params.inference, seg, act).log_prob(z)  # [B, N]
