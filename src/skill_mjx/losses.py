@@ -142,13 +142,15 @@ def make_loss(nets: Networks):
         z_next_drawn = win.z_drawn[:, H + 1 : H + N + 1] * (1.0 - win.boundary[:, cur])  # [B, N]
         z_v = jnp.where(z_next_drawn[..., None] > 0, z_fresh, z)
 
-        # One policy call for its three uses (fewer, larger kernels): at (s_t, z_t) for
-        # H[π] and the trace ratio, at (s_{t+1}, z_v) for V, and at (s_t, z_new) for SVG.
-        p_out = nets.policy.apply(params.policy, jnp.stack([obs, next_obs, obs]), jnp.stack([z, z_v, z_new]))
-        a_all, _, logp_all = nw.tanh_gaussian_sample(k_a, *p_out)  # [3, B, N, (A)]
-        mean, log_std = sg(p_out[0][0]), sg(p_out[1][0])
-        logp_fresh, a_n = sg(logp_all[0]), sg(a_all[1])  # no gradient: they only enter targets
-        a_new, logp_new = a_all[2], logp_all[2]
+        # The policy's three uses, one noise draw: at (s_t, z_t) for H[π] and the trace ratio
+        # and at (s_{t+1}, z_v) for V, in one call without gradient (they only enter targets);
+        # at (s_t, z_new) for SVG, with gradient: the backward pass runs over that one alone.
+        eps = jax.random.normal(k_a, (3,) + act.shape)
+        mean2, log_std2 = sg(nets.policy.apply(params.policy, jnp.stack([obs, next_obs]), jnp.stack([z, z_v])))
+        a_fresh, _, logp_fresh2 = nw.tanh_gaussian_from_noise(eps[:2], mean2, log_std2)  # [2, B, N, (A)]
+        mean, log_std = mean2[0], log_std2[0]
+        logp_fresh, a_n = logp_fresh2[0], a_fresh[1]
+        a_new, _, logp_new = nw.tanh_gaussian_from_noise(eps[2], *nets.policy.apply(params.policy, obs, z_new))
 
         # Q in two vmapped calls over two parameter sets each: with gradient, online Q(s,a)
         # (critic) and online Q without parameter gradient at (s, a_new, z_new) (SVG); without,

@@ -113,7 +113,12 @@ def gaussian_log_prob(u, mean, log_std):
 
 def tanh_gaussian_sample(key, mean, log_std):
     """Reparameterised a = tanh(mean + std·ε); returns (a, u, log π(a))."""
-    u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape, mean.dtype)
+    return tanh_gaussian_from_noise(jax.random.normal(key, mean.shape, mean.dtype), mean, log_std)
+
+
+def tanh_gaussian_from_noise(eps, mean, log_std):
+    """`tanh_gaussian_sample` for given standard-normal noise ε (one draw shared by several calls)."""
+    u = mean + jnp.exp(log_std) * eps
     logp = gaussian_log_prob(u, mean, log_std) - jnp.sum(_log_det_tanh(u), axis=-1)
     return jnp.tanh(u), u, logp
 
