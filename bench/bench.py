@@ -835,7 +835,7 @@ def plan(args, existing_done: set[str], tasks_known: list[str] | None) -> tuple[
     if "learner" in sections:
         add({"id": "learner", "type": "learner", "batches": [16, 64] if quick else [256, 4096], "updates_per_iter": 5 if quick else 50,
              "dtypes": ["float32", "bfloat16"],  # Config.compute_dtype: full vs mixed precision, side by side
-             "chunk_iters": 4 if quick else 10, "measure_s": measure_s, "est_s": 70 if quick else 120})
+             "chunk_iters": 4 if quick else 10, "measure_s": measure_s, "est_s": 70 if quick else 200})  # H100: 4 rows > 128 s
 
     def family_jobs(fam):
         task = FAMILY_TASK.get(fam, fam)
