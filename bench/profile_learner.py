@@ -10,7 +10,9 @@ durations and the gaps between them. Per update it reports
   fraction near 1 means the update is bound by the kernels themselves (make them fewer or
   cheaper); a low one means the GPU waits between kernels (launches, loop read-backs, syncs);
 * the median kernel and the median gap between consecutive kernels;
-* the kernels that take the most time, by name.
+* the kernels that take the most time, by name, each with the source op it was fused from
+  (the `op_name` metadata of the compiled HLO instruction of the same name; cuBLAS / cuDNN
+  kernels have library names and no entry).
 
     python bench/profile_learner.py [--batch 256] [--updates 50] [--chunks 3] [--json out.json]
                                     [--trace-dir DIR] [--matmul-dtype bfloat16]
@@ -23,6 +25,7 @@ from __future__ import annotations
 import argparse
 import glob
 import json
+import re
 import statistics
 import sys
 import tempfile
@@ -50,6 +53,23 @@ def _union(intervals: list[tuple[float, float]]) -> float:
     return total
 
 
+_INST = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=.*?metadata=\{[^}]*?op_name=\"([^\"]+)\"")
+_NOISE = re.compile(r"jit\(chunk\)/|while/body/|closed_call/|cond/branch_\d+_fun/")
+
+
+def kernel_sources(hlo_text: str) -> dict[str, str]:
+    """{kernel name: source op} from a compiled program's HLO text. A GPU kernel is named after
+    its HLO instruction with '.' and '-' as '_' (fusion `input_reduce_fusion.9` runs as kernel
+    `input_reduce_fusion_9`); the op is the instruction's `op_name`, less the loop and call
+    scopes every op of the chunk shares."""
+    out = {}
+    for line in hlo_text.splitlines():
+        m = _INST.match(line)
+        if m:
+            out[re.sub(r"[.\-]", "_", m.group(1))] = _NOISE.sub("", m.group(2))
+    return out
+
+
 def stream_kernels(path: str) -> dict[str, list[tuple[str, float, float]]]:
     """{device plane: [(kernel name, start ns, end ns)]} from the stream lines of a trace."""
     from jax.profiler import ProfileData
@@ -66,7 +86,7 @@ def stream_kernels(path: str) -> dict[str, list[tuple[str, float, float]]]:
     return out
 
 
-def summarise(kernels: list[tuple[str, float, float]], updates: int, top: int = 15) -> dict:
+def summarise(kernels: list[tuple[str, float, float]], updates: int, top: int = 15, sources: dict | None = None) -> dict:
     kernels = sorted(kernels, key=lambda k: k[1])
     durs = [e - s for _, s, e in kernels]
     gaps = [max(0.0, kernels[i + 1][1] - kernels[i][2]) for i in range(len(kernels) - 1)]
@@ -84,8 +104,9 @@ def summarise(kernels: list[tuple[str, float, float]], updates: int, top: int = 
         "busy_frac": busy / span if span > 0 else None,
         "kernel_us_median": statistics.median(durs) / 1e3,
         "gap_us_median": statistics.median(gaps) / 1e3 if gaps else None,
-        "top": [{"name": n[:120], "count_per_update": len(d) / updates, "us_per_update": sum(d) / 1e3 / updates,
-                 "share_of_busy": sum(d) / busy if busy else None} for n, d in heavy],
+        "top": [{"name": n[:120], "source": (sources or {}).get(n), "count_per_update": len(d) / updates,
+                 "us_per_update": sum(d) / 1e3 / updates, "share_of_busy": sum(d) / busy if busy else None}
+                for n, d in heavy],
     }
 
 
@@ -133,8 +154,9 @@ def main(argv=None) -> int:
     planes = stream_kernels(files[-1]) if files else {}
     if not planes:
         rec["note"] = "no device streams in the trace (CPU backend): wall time only"
+    sources = kernel_sources(step.as_text())
     for name, ks in planes.items():
-        rec[name] = summarise(ks, updates)
+        rec[name] = summarise(ks, updates, sources=sources)
     text = json.dumps(rec, indent=1)
     print(text)
     if a.json:

@@ -10,6 +10,7 @@ import jax.numpy as jnp
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 import hlo_stats  # noqa: E402
 import env_speed  # noqa: E402
+import profile_learner  # noqa: E402
 
 
 def test_env_speed_merge_keeps_earlier_rows_and_replaces_remeasured_ones():
@@ -49,3 +50,23 @@ def test_threefry_loops_are_not_counted_as_loops():
         assert " while(" in text  # the rolled threefry loop is there to be recognised
     stats = hlo_stats.chunk_stats(text)
     assert stats["while_loops"] == 0 and stats["launches_per_chunk"] >= 1
+
+
+def test_trace_summary_and_kernel_sources_from_known_intervals():
+    """Busy time is the union of kernel intervals (overlaps counted once), gaps are measured
+    between consecutive kernels, and a kernel is named after its HLO instruction's source op."""
+    kernels = [("input_reduce_fusion_9", 0.0, 10_000.0), ("gemm", 5_000.0, 12_000.0), ("input_reduce_fusion_9", 20_000.0, 30_000.0)]
+    hlo = ('  %input_reduce_fusion.9 = f32[4]{0} fusion(%p), kind=kInput, calls=%fc, '
+           'metadata={op_name="jit(chunk)/while/body/closed_call/cond/branch_1_fun/transpose(jvp(Policy))/reduce_sum" stack_frame_id=3}\n'
+           '  %wrapped-add.2 = s32[] fusion(%a), kind=kLoop, metadata={op_name="jit(chunk)/while/body/add"}\n')
+    src = profile_learner.kernel_sources(hlo)
+    assert src == {"input_reduce_fusion_9": "transpose(jvp(Policy))/reduce_sum", "wrapped_add_2": "add"}
+    s = profile_learner.summarise(kernels, updates=2, sources=src)
+    assert s["kernels_per_update"] == 1.5
+    assert s["span_us_per_update"] == 15.0  # 0 .. 30 µs over 2 updates
+    assert s["busy_us_per_update"] == 11.0  # [0, 12) + [20, 30) = 22 µs
+    assert abs(s["busy_frac"] - 22 / 30) < 1e-12
+    assert s["gap_us_median"] == 4.0  # gaps 0 (overlap) and 8 µs
+    top = s["top"][0]
+    assert top["name"] == "input_reduce_fusion_9" and top["count_per_update"] == 1.0
+    assert top["source"] == "transpose(jvp(Policy))/reduce_sum" and s["top"][1]["source"] is None
