@@ -146,10 +146,10 @@ def make_loss(nets: Networks):
         # and at (s_{t+1}, z_v) for V, in one call without gradient (they only enter targets);
         # at (s_t, z_new) for SVG, with gradient: the backward pass runs over that one alone.
         eps = jax.random.normal(k_a, (3,) + act.shape)
-        mean2, log_std2 = sg(nets.policy.apply(params.policy, jnp.stack([obs, next_obs]), jnp.stack([z, z_v])))
-        a_fresh, _, logp_fresh2 = nw.tanh_gaussian_from_noise(eps[:2], mean2, log_std2)  # [2, B, N, (A)]
-        mean, log_std = mean2[0], log_std2[0]
-        logp_fresh, a_n = logp_fresh2[0], a_fresh[1]
+        means, log_stds = sg(nets.policy.apply(params.policy, jnp.stack([obs, next_obs]), jnp.stack([z, z_v])))
+        a_sg, _, logp_sg = nw.tanh_gaussian_from_noise(eps[:2], means, log_stds)  # [2, B, N, (A)]
+        mean, log_std = means[0], log_stds[0]  # π(·|s_t, z_t): the trace ratio
+        logp_fresh, a_n = logp_sg[0], a_sg[1]  # H[π] at s_t; a_n ~ π(·|s_{t+1}, z_v) for V
         a_new, _, logp_new = nw.tanh_gaussian_from_noise(eps[2], *nets.policy.apply(params.policy, obs, z_new))
 
         # Q in two vmapped calls over two parameter sets each: with gradient, online Q(s,a)
