@@ -15,8 +15,10 @@ durations and the gaps between them. Per update it reports
   kernels have library names and no entry).
 
     python bench/profile_learner.py [--batch 256] [--updates 50] [--chunks 3] [--json out.json]
-                                    [--trace-dir DIR] [--matmul-dtype bfloat16]
+                                    [--trace-dir DIR] [--set compute_dtype=bfloat16]
 
+`span_us_per_update` (first to last kernel of the traced chunks, per update) is the figure to
+read; `wall_us_per_update_traced` includes the profiler's own start and stop and overstates it.
 On a CPU there are no device streams; the script then says so and reports the wall time only.
 """
 
@@ -25,6 +27,7 @@ from __future__ import annotations
 import argparse
 import glob
 import json
+import shutil
 import re
 import statistics
 import sys
@@ -118,7 +121,7 @@ def main(argv=None) -> int:
     p.add_argument("--chunks", type=int, default=3, help="chunks traced after warm-up")
     p.add_argument("--trace-dir", default=None, help="keep the trace here (default: a temporary folder)")
     p.add_argument("--json", default=None)
-    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="extra Config fields (e.g. matmul_dtype=bfloat16)")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="extra Config fields (e.g. compute_dtype=bfloat16)")
     a = p.parse_args(argv)
 
     import jax
@@ -152,6 +155,8 @@ def main(argv=None) -> int:
            "updates_traced": updates, "wall_us_per_update_traced": wall / updates * 1e6, "overrides": a.set}
     files = sorted(glob.glob(f"{trace_dir}/**/*.xplane.pb", recursive=True))
     planes = stream_kernels(files[-1]) if files else {}
+    if not a.trace_dir:
+        shutil.rmtree(trace_dir, ignore_errors=True)
     if not planes:
         rec["note"] = "no device streams in the trace (CPU backend): wall time only"
     sources = kernel_sources(step.as_text())
