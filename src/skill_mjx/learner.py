@@ -241,8 +241,15 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
         if config.updates_per_iter == 1:  # no loop of one trip
             ts, metrics = update(ts, keys[0], ready)
             return ts, metrics
-        ts, metrics = jax.lax.scan(lambda t, k: update(t, k, ready), ts, keys)
-        return ts, jax.tree.map(jnp.mean, metrics)
+
+        def body(carry, k):  # metrics summed in the carry: no per-update write of stacked outputs
+            t, total = carry
+            t, m = update(t, k, ready)
+            return (t, jax.tree.map(jnp.add, total, m)), None
+
+        zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(update, ts, keys[0], ready)[1])
+        (ts, total), _ = jax.lax.scan(body, (ts, zeros), keys)
+        return ts, jax.tree.map(lambda x: x / config.updates_per_iter, total)
 
     # ------------------------------------------------------------------ acting
     def act(ts: TrainState, key: jax.Array) -> tuple[TrainState, dict]:
