@@ -1357,7 +1357,7 @@ def render_text(data: dict) -> str:
             lines.append(f"learner {r['batch']}x{r['seq_len']} {r.get('compute_dtype', 'float32')}: {_si(r['updates_per_s'])} updates/s, "
                          f"{_si(r['sampled_transitions_per_s'])} transitions/s, compile {_s(r.get('compile_s'))} s")
         else:
-            lines.append(f"learner {r['batch']}x{r['seq_len']}: {r.get('error') or r.get('skipped')}")
+            lines.append(f"learner {r['batch']}x{r['seq_len']} {r.get('compute_dtype', 'float32')}: {r.get('error') or r.get('skipped')}")
     for r in sorted((r for r in data["records"] if r.get("kind") == "solve"), key=lambda r: r["method"]):
         if r.get("error"):
             lines.append(f"solve {r['method']}: ERROR {r['error'][:100]}")

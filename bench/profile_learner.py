@@ -27,8 +27,8 @@ from __future__ import annotations
 import argparse
 import glob
 import json
-import shutil
 import re
+import shutil
 import statistics
 import sys
 import tempfile
@@ -159,7 +159,7 @@ def main(argv=None) -> int:
         shutil.rmtree(trace_dir, ignore_errors=True)
     if not planes:
         rec["note"] = "no device streams in the trace (CPU backend): wall time only"
-    sources = kernel_sources(step.as_text())
+    sources = kernel_sources(step.as_text()) if planes else {}
     for name, ks in planes.items():
         rec[name] = summarise(ks, updates, sources=sources)
     text = json.dumps(rec, indent=1)

@@ -116,7 +116,7 @@ def test_packed_storage_gives_back_every_field_exactly_with_its_dtype():
             np.testing.assert_array_equal(got, getattr(want, f))
     big = rows.replace(ep_step=rows.ep_step + (1 << 23))  # exact in float32 up to 2^24
     np.testing.assert_array_equal(state.with_rows(big).rows().ep_step, big.ep_step)
-    with pytest.raises(ValueError, match="batch shapes"):
+    with pytest.raises(ValueError, match=r"obs is float32\[2, 2\], buffer holds float32\[3, 2\]"):
         replay.add(state, jax.tree.map(lambda x: x[:2], row(0)))
-    with pytest.raises(ValueError, match="task is float32, buffer holds int32"):  # no silent cast
+    with pytest.raises(ValueError, match=r"task is float32\[3\], buffer holds int32\[3\]"):  # no silent cast
         replay.add(state, row(0).replace(task=jnp.full((E,), 1.7)))

@@ -247,7 +247,7 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
             t, m = update(t, k, ready)
             return (t, jax.tree.map(jnp.add, total, m)), None
 
-        zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(update, ts, keys[0], ready)[1])
+        zeros = jax.tree.map(jnp.zeros_like, template["learn"])
         (ts, total), _ = jax.lax.scan(body, (ts, zeros), keys)
         return ts, jax.tree.map(lambda x: x / config.updates_per_iter, total)
 
@@ -306,7 +306,7 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
 
     def chunk(ts: TrainState) -> tuple[TrainState, dict]:
         traces[0] += 1
-        template["learn"] = jax.eval_shape(updates_block, ts, ts.key)[1]
+        template["learn"] = jax.eval_shape(update, ts, ts.key)[1]  # an updates block's metrics: the same tree
         ts, (act_m, learn_m, ready) = jax.lax.scan(iteration, ts, None, length=config.chunk_iters)
         n_ready = jnp.maximum(jnp.sum(ready), 1.0)
         out = {k: jnp.sum(jnp.where(ready > 0, v, 0.0)) / n_ready for k, v in learn_m.items()}  # warm-up values unused

@@ -152,15 +152,15 @@ def make_loss(nets: Networks):
         logp_fresh, a_n = logp_sg[0], a_sg[1]  # H[π] at s_t; a_n ~ π(·|s_{t+1}, z_v) for V
         a_new, _, logp_new = nw.tanh_gaussian_from_noise(eps[2], *nets.policy.apply(params.policy, obs, z_new))
 
-        # Q in two vmapped calls over two parameter sets each: with gradient, online Q(s,a)
-        # (critic) and online Q without parameter gradient at (s, a_new, z_new) (SVG); without,
-        # target Q'(s_{t+1}, a_n) and Q'(s_t, a_t) (Retrace). Kept apart so that the backward
-        # pass runs over the first pair only (in one call of four it ran over all four).
-        q_of = jax.vmap(lambda p, o, a, zz: nets.q_value(p, o, a, zz, task))
-        q_online, q_new = jnp.unstack(q_of(jax.tree.map(lambda q: jnp.stack([q, sg(q)]), params.q),
-                                           jnp.stack([obs, obs]), jnp.stack([act, a_new]), jnp.stack([z, z_new])))
-        v_next, q_target_sa = jnp.unstack(sg(q_of(jax.tree.map(lambda t: jnp.stack([t, t]), target_q),
-                                                  jnp.stack([next_obs, obs]), jnp.stack([a_n, act]), jnp.stack([z_v, z]))))
+        # Q in two calls: with gradient, online Q(s,a) (critic) and online Q without parameter
+        # gradient at (s, a_new, z_new) (SVG), vmapped over the two parameter sets; without,
+        # target Q'(s_{t+1}, a_n) and Q'(s_t, a_t) (Retrace), one parameter set over stacked
+        # inputs. Kept apart so that the backward pass runs over the first pair only.
+        q_of = lambda p, o, a, zz: nets.q_value(p, o, a, zz, task)  # noqa: E731
+        q_online, q_new = jnp.unstack(jax.vmap(q_of)(jax.tree.map(lambda q: jnp.stack([q, sg(q)]), params.q),
+                                                     jnp.stack([obs, obs]), jnp.stack([act, a_new]), jnp.stack([z, z_new])))
+        v_next, q_target_sa = jnp.unstack(sg(jax.vmap(q_of, in_axes=(None, 0, 0, 0))(
+            target_q, jnp.stack([next_obs, obs]), jnp.stack([a_n, act]), jnp.stack([z_v, z]))))
 
         # Inference q(z|a, s^H): one call; its value enters the reward without gradient.
         log_q_live = nets.infer(params.inference, seg, act).log_prob(z)  # [B, N]

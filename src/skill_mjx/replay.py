@@ -146,15 +146,13 @@ def make_replay(capacity: int, num_envs: int, seq_len: int, history: int, batch_
 
     def add(state: ReplayState, batch: Transition) -> ReplayState:
         """Write one row: every leaf of `batch` is [num_envs, ...]."""
-        want = [(num_envs,) + shape for shape, _ in state.layout]
-        got = [tuple(jnp.shape(getattr(batch, f))) for f in _FIELDS]
-        if got != want:
-            raise ValueError(f"replay.add: batch shapes {dict(zip(_FIELDS, got))} are not the buffer's {dict(zip(_FIELDS, want))}")
-        dtypes = {f: jnp.asarray(getattr(batch, f)).dtype.name for f in _FIELDS}
-        wrong = {f: (d, dt) for (f, d), (_, dt) in zip(dtypes.items(), state.layout) if d != dt}
-        if wrong:  # a silent cast would store e.g. a float task id truncated
-            raise ValueError("replay.add: field dtypes differ from the buffer's: "
-                             + ", ".join(f"{f} is {d}, buffer holds {dt}" for f, (d, dt) in wrong.items()))
+        # Shape and dtype of every field against the buffer's (a silent cast would store e.g. a
+        # float task id truncated).
+        got = [(jnp.asarray(getattr(batch, f)).dtype.name, tuple(jnp.shape(getattr(batch, f)))) for f in _FIELDS]
+        want = [(dtype, (num_envs,) + shape) for shape, dtype in state.layout]
+        wrong = [f"{f} is {g[0]}{list(g[1])}, buffer holds {w[0]}{list(w[1])}" for f, g, w in zip(_FIELDS, got, want) if g != w]
+        if wrong:
+            raise ValueError("replay.add: batch fields differ from the buffer's: " + ", ".join(wrong))
         data = jax.lax.dynamic_update_index_in_dim(state.data, pack(batch, state.layout, lead=1), state.head, 0)
         return state.replace(data=data, head=(state.head + 1) % rows, count=jnp.minimum(state.count + 1, rows))
 
