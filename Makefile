@@ -19,6 +19,7 @@ EXP    ?= experiments/sweep-pointmass-alpha.yaml
 help:
 	@echo "make pretrain TASK=<task|family> [CONFIG=file] [DEVICES=all|N] [ARGS='key=value ...']"
 	@echo "make transfer TASK=<family> CKPT=<run dir> [METHOD=ours|scratch|taskid|noinference]"
+	@echo "make transfer TASK=<family> CKPT=<sweep dir> [POINTS=0,1,2] | METHOD=scratch SEEDS=0,1,2   (one vmapped transfer sweep)"
 	@echo "make sweep EXP=experiments/<sweep>.yaml"
 	@echo "make test            CPU test suite"
 	@echo "make video TASK=...  render a rollout to runs/videos/<task>.gif"
@@ -41,7 +42,7 @@ pretrain: $(STAMP)
 	$(PY) -m skill_mjx pretrain --task $(TASK) $(if $(CONFIG),--config $(CONFIG)) $(if $(RESUME),--resume) $(if $(RUN),--run $(RUN)) $(DEVICES_ARG) $(ARGS)
 
 transfer: $(STAMP)
-	$(PY) -m skill_mjx transfer --task $(TASK) --method $(METHOD) $(if $(CKPT),--ckpt $(CKPT)) $(if $(CONFIG),--config $(CONFIG)) $(ARGS)
+	$(PY) -m skill_mjx transfer --task $(TASK) --method $(METHOD) $(if $(CKPT),--ckpt $(CKPT)) $(if $(POINTS),--points $(POINTS)) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(CONFIG),--config $(CONFIG)) $(ARGS)
 
 sweep: $(STAMP)
 	$(PY) -m skill_mjx sweep --exp $(EXP)

@@ -2,6 +2,8 @@
 
     pretrain --task NAME [--config FILE] [--resume [--run DIR]] [key=value ...]
     transfer --task FAMILY --method ours|scratch|taskid|noinference [--ckpt RUN] [--config FILE] [key=value ...]
+    transfer ... --ckpt SWEEP [--points 0,1,2] | --ckpt RUN1,RUN2 | --method scratch --seeds 0,1,2
+             (several runs or seeds: one vmapped transfer sweep, one compile)
     sweep    --exp FILE
 
 Bad input (unknown keys or tasks, wrong types or ranges, missing files, a
@@ -89,13 +91,60 @@ def cmd_pretrain(args) -> int:
     return 0
 
 
+def _int_list(text: str | None, what: str) -> list[int] | None:
+    if text is None:
+        return None
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ConfigError(f"{what} must be comma-separated integers, got {text!r}") from None
+
+
+def transfer_targets(ckpt: str | None, points: list[int] | None) -> list[Path] | None:
+    """The pretraining runs a transfer names: None (one run or none), else a list (a sweep).
+
+    ckpt: a run folder; a sweep folder (every point, or those in `points`); or run folders
+    separated by commas."""
+    from skill_mjx.transfer import sweep_ckpts
+
+    if ckpt is None:
+        if points is not None:
+            raise ConfigError("--points selects points of a sweep folder given as --ckpt; no --ckpt was given")
+        return None
+    runs = [Path(c) for c in ckpt.split(",") if c.strip()]
+    for r in runs:
+        if not r.is_dir():
+            raise ConfigError(f"pretraining run folder not found: {r}")
+    if len(runs) == 1 and (runs[0] / "points").is_dir():
+        runs = sweep_ckpts(runs[0])
+        if points is not None:
+            bad = [i for i in points if not 0 <= i < len(runs)]
+            if bad:
+                raise ConfigError(f"--points {bad} not in sweep {ckpt} (points 0..{len(runs) - 1})")
+            runs = [runs[i] for i in points]
+        return runs
+    if points is not None:
+        raise ConfigError(f"--points selects points of a sweep folder; {ckpt} is not one")
+    return runs if len(runs) > 1 else None
+
+
 def cmd_transfer(args) -> int:
-    from skill_mjx.transfer import check_method, run_transfer
+    from skill_mjx.transfer import check_method, run_transfer, run_transfer_sweep
 
     check_method(args.method, None)
     cfg = _config_for(None, args.config, args.overrides, default_name=f"transfer-{args.task}")
-    (result, _) = run_transfer(cfg, args.task, args.method, args.ckpt)
-    print(f"run folder: {result.run_dir}")
+    seeds = _int_list(args.seeds, "--seeds")
+    runs = transfer_targets(args.ckpt, _int_list(args.points, "--points"))
+    if runs is None and not (seeds and len(seeds) > 1):
+        if seeds:
+            cfg = cfg.replace(seed=seeds[0])
+        (result, _) = run_transfer(cfg, args.task, args.method, args.ckpt)
+        print(f"run folder: {result.run_dir}")
+        return 0
+    if runs is None and args.ckpt is not None:  # one run, several controller seeds
+        runs = [Path(args.ckpt)] * len(seeds)
+    run_dir, _, _ = run_transfer_sweep(cfg, args.task, args.method, runs, seeds)
+    print(f"run folder: {run_dir}")
     return 0
 
 
@@ -120,7 +169,9 @@ def main(argv: list[str] | None = None) -> int:
     t = sub.add_parser("transfer", help="learn a controller over frozen skills on a family's transfer task")
     t.add_argument("--task", required=True, help="family name (pointmass, springwall, lwall, railpush)")
     t.add_argument("--method", default="ours", help="ours | scratch | taskid | noinference")
-    t.add_argument("--ckpt", default=None, help="pretraining run folder")
+    t.add_argument("--ckpt", default=None, help="pretraining run folder; a sweep folder or RUN1,RUN2,...: one transfer per run, vmapped")
+    t.add_argument("--points", default=None, help="with a sweep folder as --ckpt: the points to transfer, e.g. 0,1,2")
+    t.add_argument("--seeds", default=None, help="controller seeds, e.g. 0,1,2 (several: one vmapped transfer sweep)")
     t.add_argument("--config", default=None, help="experiment file; default experiments/transfer-<family>.yaml")
     t.add_argument("overrides", nargs="*", help="key=value overrides")
     t.set_defaults(func=cmd_transfer)

@@ -111,8 +111,11 @@ def sequence_mask(win: Transition, history: int, seq_len: int) -> jax.Array:
     return jnp.cumprod(carry * valid, axis=1)
 
 
-def _masked_mean(x, mask):
-    return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
+def masked_means(rows, mask):
+    """[Σ x·m / max(Σ m, 1) for x in rows]: the masked means of same-shaped arrays, as one
+    reduction over their stack (one kernel on a GPU instead of one per array)."""
+    sums = jnp.sum(jnp.stack([*rows, jnp.ones_like(mask)]) * mask, axis=tuple(range(1, mask.ndim + 1)))
+    return sums[:-1] / jnp.maximum(sums[-1], 1.0)
 
 
 def make_loss(nets: Networks):
@@ -180,28 +183,24 @@ def make_loss(nets: Networks):
         targets = jax.vmap(retrace_targets, in_axes=(0, 0, 0, 0, 0, None))(
             q_target_sa[:, 1:], v_next, r_hat, discount, log_rho, nets.retrace_lambda
         )
-        critic = _masked_mean((q_online - sg(targets)) ** 2, mask)
 
         # --- actor + embedding: SVG of Q + α3·H[π] + α1·H[p(z|t)] (Eq. 5, 14, 15) ------
         objective = q_new - hp.alpha3 * logp_new + hp.alpha1 * emb.entropy()
-        actor = -_masked_mean(objective, mask)
 
-        # --- inference: maximise log q(z|a, s^H) on replayed segments (Eq. 6) ----------
-        inference = -_masked_mean(log_q_live, mask)
-
+        # The three losses (critic: squared Retrace error; actor: −objective; inference:
+        # −log q(z|a, s^H) on replayed segments, Eq. 6) and the metrics' masked means, all in ONE
+        # reduction over their stack (one kernel on a GPU instead of one per term). Only the loss
+        # rows carry a gradient, each exactly that of its own masked mean.
+        rows = [(q_online - sg(targets)) ** 2, -objective, -log_q_live,
+                sg(q_online), sg(targets), sg(-logp_fresh), sg(emb.entropy()), log_q]
+        means = masked_means(rows, mask)
+        critic, actor, inference = means[0], means[1], means[2]
         total = critic + actor + inference
-        metrics = {
-            "loss/critic": critic,
-            "loss/actor": actor,
-            "loss/inference": inference,
-            "q/online": _masked_mean(q_online, mask),
-            "q/target": _masked_mean(targets, mask),
-            "entropy/policy": -_masked_mean(logp_fresh, mask),
-            "entropy/embedding": _masked_mean(emb.entropy(), mask),
-            "inference/log_q": _masked_mean(log_q, mask),
-            "trace/c_mean": jnp.mean(jnp.minimum(1.0, jnp.exp(log_rho))),
-            "replay/mask_frac": jnp.mean(mask),
-        }
+        names = ("loss/critic", "loss/actor", "loss/inference", "q/online", "q/target", "entropy/policy",
+                 "entropy/embedding", "inference/log_q")
+        metrics = {n: means[i] for i, n in enumerate(names)}
+        metrics["trace/c_mean"] = jnp.mean(jnp.minimum(1.0, jnp.exp(log_rho)))  # unmasked, [B, N-1]
+        metrics["replay/mask_frac"] = jnp.mean(mask)
         return total, metrics
 
     return loss

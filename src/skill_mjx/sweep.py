@@ -20,6 +20,7 @@ import itertools
 import json
 import time
 from pathlib import Path
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -74,17 +75,36 @@ def run_sweep(path: str | Path, write: bool = True, verbose: bool = True, run_di
     if base.devices != 1:
         raise ConfigError(f"a sweep is one vmapped program on one device; remove devices={base.devices}")
     env = envs.make(base.task)
-    learner = make_train_step(base, env)
     configs = [from_dict(p, base) for p in points]
     points = [{k: getattr(c, k) for k in p} for p, c in zip(points, configs)]  # typed ("3e-5" in YAML is a string)
+    name = base.run_name or f"sweep-{Path(path).stem}-{time.strftime('%Y%m%d-%H%M%S')}"
+    return run_points(base, configs, points, lambda _: env, None, name, write=write, verbose=verbose)
+
+
+def run_points(base, configs: list, points: list[dict], env_of: Callable, extras, name: str, write: bool = True,
+               verbose: bool = True, point_files: list[dict] | None = None):
+    """Train the points `configs` (differing only in traced settings and the seed) as one vmapped program.
+
+    env_of(extra) -> the env of one point, where `extra` is that point's slice of `extras` (a pytree
+    with a leading point axis, or None): the env is built inside the vmapped trace, so points may
+    differ in arrays the env closes over (a transfer sweep's frozen skills) and still share one
+    compile. point_files: per point, extra JSON files to write into its folder (name -> object).
+    Returns (run folder or None, per-point summaries, the final states stacked over points)."""
+    pick = lambda tree, i: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
+    env0 = env_of(pick(extras, 0))  # static sizes, names and the per-chunk budget
+    learner = make_train_step(base, env0)
+    learner_of = lambda ex: make_train_step(base, env_of(ex), donate=False)  # noqa: E731  (traced per lane)
     hps = jax.tree.map(lambda *xs: jnp.stack(xs), *[hparams_from(c) for c in configs])
     keys = jnp.stack([jax.random.PRNGKey(c.seed) for c in configs])
-    states = jax.jit(jax.vmap(learner.init))(keys, hps)
-    step = jax.jit(jax.vmap(learner.step), donate_argnums=0)
-    episode_length = base.episode_length or env.episode_length
-    evaluate = jax.jit(jax.vmap(make_evaluator(learner.nets, env, episode_length, base.eval_episodes, base.eval_samples),
-                                in_axes=(0, 0, None)))
-    run_dir = make_run_dir(base.replace(run_name=base.run_name or f"sweep-{Path(path).stem}-{time.strftime('%Y%m%d-%H%M%S')}")) if write else None
+    states = jax.jit(jax.vmap(lambda ex, k, hp: learner_of(ex).init(k, hp)))(extras, keys, hps)
+    step = jax.jit(jax.vmap(lambda ex, ts: learner_of(ex).step(ts)), donate_argnums=1)
+    episode_length = base.episode_length or env0.episode_length
+
+    def evaluate_one(ex, params, norm, key):
+        return make_evaluator(learner.nets, env_of(ex), episode_length, base.eval_episodes, base.eval_samples)(params, norm, key)
+
+    evaluate = jax.jit(jax.vmap(evaluate_one, in_axes=(0, 0, 0, None)))
+    run_dir = make_run_dir(base.replace(run_name=name)) if write else None
     writers, point_dirs = [], []
     if write:
         for i, (p, c) in enumerate(zip(points, configs)):
@@ -92,21 +112,24 @@ def run_sweep(path: str | Path, write: bool = True, verbose: bool = True, run_di
             d.mkdir(parents=True)
             write_run_config(d, c)  # each point is a run folder of its own (transfer, plots)
             (d / "point.json").write_text(json.dumps(p))
-            writers.append(tblog.with_tensorboard(MetricsWriter(d), MetricsWriter(d, "eval"), env.task_names))
+            for fname, obj in (point_files[i] if point_files else {}).items():
+                (d / fname).write_text(json.dumps(obj))
+            writers.append(tblog.with_tensorboard(MetricsWriter(d), MetricsWriter(d, "eval"), env0.task_names))
             point_dirs.append(d)
-    per_chunk = learner.env_steps_per_chunk
+    # env steps of the underlying task per chunk (a transfer macro step is z_period task steps)
+    per_chunk = learner.env_steps_per_chunk * getattr(env0, "steps_per_action", 1)
     n_chunks = max(1, -(-base.total_env_steps // per_chunk))
     eval_period = max(1, base.eval_every // per_chunk) if base.eval_every else n_chunks
     eval_key = jax.random.PRNGKey(10_000)
     finals = [None] * len(points)
     for c in range(n_chunks):
         t0 = time.perf_counter()
-        states, m = step(states)
+        states, m = step(extras, states)
         m = jax.device_get(m)
         dt = time.perf_counter() - t0
         steps = (c + 1) * per_chunk
         do_eval = (c + 1) % eval_period == 0 or c + 1 == n_chunks
-        ev = jax.device_get(evaluate(states.params, states.norm, eval_key)) if do_eval else None
+        ev = jax.device_get(evaluate(extras, states.params, states.norm, eval_key)) if do_eval else None
         for i in range(len(points)):
             mi = {k: v[i] for k, v in m.items()}
             record = to_python({"env_steps": steps, "env_steps_per_s": per_chunk * len(points) / dt,
@@ -124,12 +147,11 @@ def run_sweep(path: str | Path, write: bool = True, verbose: bool = True, run_di
                   f"{per_chunk * len(points) / dt:,.0f} env steps/s (all points)", flush=True)
     if write:  # a final full-state checkpoint per point
         for i, (d, c) in enumerate(zip(point_dirs, configs)):
-            checkpoint.save(d, n_chunks * per_chunk, jax.tree.map(lambda x, i=i: x[i], states), c,
-                            extra={"chunk": n_chunks, "evals": -1}, keep=1)
+            checkpoint.save(d, n_chunks * per_chunk, pick(states, i), c, extra={"chunk": n_chunks, "evals": -1}, keep=1)
     summary = [{"point": p, **(f or {})} for p, f in zip(points, finals)]
     if write:
         (run_dir / "points.json").write_text(json.dumps(summary, indent=1))
     if verbose:
         for i, s in enumerate(summary):
             print(f"point {i}: {s['point']} -> success {s.get('success')}")
-    return run_dir, summary, step
+    return run_dir, summary, states

@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -171,6 +172,30 @@ def transfer_env(family: str, method: str, skills: Skills | None, z_period: int)
     return SkillEnv(env, skills, z_period)
 
 
+def _skills_for(family: str, method: str, ckpt):
+    """(Skills, pretraining Config) of `ckpt` for `method` on `family`, checked; (None, None) for scratch.
+    Raises ConfigError naming what does not match."""
+    from skill_mjx.config import ConfigError
+
+    check_method(method, None)
+    if method == "scratch":
+        return None, None
+    if not ckpt:
+        raise ConfigError(f"METHOD={method} needs CKPT=<pretraining run folder>")
+    skills, pre_cfg = load_skills(ckpt)
+    check_method(method, pre_cfg)
+    pre_family = {t: f for f, (t, _) in _families().items()}.get(pre_cfg.task, pre_cfg.task)
+    if pre_family != family:
+        raise ConfigError(f"checkpoint {ckpt} was pretrained on {pre_cfg.task!r} (family {pre_family!r}), not on family {family!r}")
+    return skills, pre_cfg
+
+
+def _transfer_info(family: str, method: str, ckpt, z_period: int) -> dict:
+    """transfer.json: what the run is, for `skill_mjx.load`, `make plot` and `make eval`."""
+    return {"family": family, "method": method, "ckpt": None if ckpt is None else str(ckpt),
+            "z_period": 1 if method == "scratch" else z_period}
+
+
 def run_transfer(config, family: str, method: str, ckpt: str | None, **train_kw):
     """Train the controller (or, for ``scratch``, a flat policy) on `family`'s transfer task.
 
@@ -178,32 +203,84 @@ def run_transfer(config, family: str, method: str, ckpt: str | None, **train_kw)
     controller's period (default 10 steps) and its embedding is forced to
     ``none``.
     """
-    from skill_mjx.config import ConfigError
     from skill_mjx.envs import resolve
     from skill_mjx.train import train
 
     resolve(family, stage="transfer")
-    check_method(method, None)
-    skills, pre_cfg = (None, None)
-    if method != "scratch":
-        if not ckpt:
-            raise ConfigError(f"METHOD={method} needs CKPT=<pretraining run folder>")
-        skills, pre_cfg = load_skills(ckpt)
-        check_method(method, pre_cfg)
-        pre_family = {t: f for f, (t, _) in _families().items()}.get(pre_cfg.task, pre_cfg.task)
-        if pre_family != family:
-            raise ConfigError(f"checkpoint {ckpt} was pretrained on {pre_cfg.task!r} (family {pre_family!r}), not on family {family!r}")
+    skills, _ = _skills_for(family, method, ckpt)
     z_period = config.z_period or 10
     env = transfer_env(family, method, skills, z_period)
     cfg = config.replace(embedding="none", z_period=0, task=env.name)
     result = train(cfg, env=env, **train_kw)
-    if result.run_dir is not None:  # what the run is, for `skill_mjx.load`, `make plot` and `make eval`
-        info = {"family": family, "method": method, "ckpt": None if ckpt is None else str(ckpt),
-                "z_period": 1 if method == "scratch" else z_period}
+    if result.run_dir is not None:
         tmp = Path(result.run_dir) / "transfer.json.tmp"
-        tmp.write_text(json.dumps(info))
+        tmp.write_text(json.dumps(_transfer_info(family, method, ckpt, z_period)))
         os.replace(tmp, Path(result.run_dir) / "transfer.json")
     return result, skills
+
+
+def sweep_ckpts(path) -> list[Path]:
+    """The run folders of a pretraining sweep (`<sweep>/points/<i>`, in point order)."""
+    from skill_mjx.config import ConfigError
+
+    points = Path(path) / "points"
+    dirs = sorted((d for d in points.iterdir() if d.is_dir() and d.name.isdigit()), key=lambda d: int(d.name)) if points.is_dir() else []
+    if not dirs:
+        raise ConfigError(f"{path} is not a sweep folder (no points/<i> run folders)")
+    return dirs
+
+
+def run_transfer_sweep(config, family: str, method: str, ckpts: list | None = None, seeds: list[int] | None = None,
+                       write: bool = True, verbose: bool = True):
+    """Transfer several pretraining runs (or, for ``scratch``, several seeds) as ONE vmapped program.
+
+    Point i trains a controller over the skills of ``ckpts[i]`` with seed ``seeds[i]`` (default:
+    ``config.seed + i``); the frozen skills differ per point but share one compile (they enter the
+    vmapped program as arrays, `sweep.run_points`). Every point is a transfer run folder
+    (``points/<i>`` with ``transfer.json``), so `make plot` and `make eval` read them as runs.
+    The pretraining runs must share their network shapes (e.g. the seeds of one pretraining sweep).
+    Returns (sweep folder or None, per-point summaries, the final controller states stacked over points).
+    """
+    from skill_mjx.config import ConfigError
+    from skill_mjx.envs import resolve
+    from skill_mjx.sweep import run_points
+
+    resolve(family, stage="transfer")
+    check_method(method, None)
+    if config.devices != 1:
+        raise ConfigError(f"a transfer sweep is one vmapped program on one device; remove devices={config.devices}")
+    if method == "scratch":
+        if ckpts:
+            raise ConfigError("METHOD=scratch trains without skills: give seeds, not checkpoints")
+        n = len(seeds) if seeds else 1
+        ckpts = [None] * n
+    elif not ckpts:
+        raise ConfigError(f"METHOD={method} needs the pretraining runs to transfer (CKPT=<sweep folder or run folders>)")
+    seeds = list(seeds) if seeds else [config.seed + i for i in range(len(ckpts))]
+    if len(seeds) != len(ckpts):
+        raise ConfigError(f"{len(seeds)} seeds for {len(ckpts)} pretraining runs; give one seed per run")
+    loaded = [_skills_for(family, method, c) for c in ckpts]
+    skills = [sk for sk, _ in loaded]
+    z_period = config.z_period or 10
+    if method == "scratch":
+        extras, nets = None, None
+    else:
+        nets = skills[0].nets
+        for c, sk in zip(ckpts, skills):
+            if sk.nets != nets:
+                raise ConfigError(f"pretraining run {c} has other networks than {ckpts[0]}; a transfer sweep needs one shape")
+        extras = jax.tree.map(lambda *xs: jnp.stack(xs), *[(sk.policy, sk.embedding, sk.norm) for sk in skills])
+
+    def env_of(ex):
+        return transfer_env(family, method, None if ex is None else Skills(nets, *ex), z_period)
+
+    env0 = env_of(None if extras is None else jax.tree.map(lambda x: x[0], extras))
+    base = config.replace(embedding="none", z_period=0, task=env0.name, seed=seeds[0])
+    configs = [base.replace(seed=int(s)) for s in seeds]
+    points = [{"seed": int(s), "ckpt": None if c is None else str(c)} for s, c in zip(seeds, ckpts)]
+    files = [{"transfer.json": _transfer_info(family, method, c, z_period)} for c in ckpts]
+    name = base.run_name or f"transfer-{family}-{method}-sweep-{time.strftime('%Y%m%d-%H%M%S')}"
+    return run_points(base, configs, points, env_of, extras, name, write=write, verbose=verbose, point_files=files)
 
 
 def _families():

@@ -1,0 +1,121 @@
+"""Paper Fig. 4 on one GPU in one call: pretrain, then transfer with all four methods, every seed vmapped.
+
+    python experiments/repro/arm.py --family springwall --out $OUT [--seeds 0,1,2]
+        [--pre-set key=value ...] [--transfer-set key=value ...]
+
+1. Pretraining, two vmapped sweeps over the family's experiment files:
+   ``<family>.yaml`` with the grid alpha2 = [the file's α2, 0] x seeds (``ours`` and ``noinference``
+   differ only in α2, a traced setting: one program), and ``<family>-taskid.yaml`` x seeds.
+2. Transfer, four vmapped transfer sweeps (`skill_mjx.transfer.run_transfer_sweep`), one per method,
+   every method at the same budget (``transfer-<family>.yaml`` plus ``--transfer-set``): ours from
+   the α2 > 0 points, noinference from the α2 = 0 points, taskid from the taskid points, scratch
+   over the same seeds.
+Writes ``<out>/arm-results.json`` (per method and seed: the transfer evaluation curve; per
+pretraining point: its final evaluation and the block's lift and table contact over its skills)
+and copies each point's small logs to ``<out>/<family>-logs/``. Run folders (checkpoints) stay
+under ``--runs``. The figure: ``experiments/repro/figures.py --arm <out>/arm-results.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from pathlib import Path
+
+import jax
+import yaml
+
+from skill_mjx.config import from_dict, parse_overrides, read_file
+from skill_mjx.sweep import run_sweep
+from skill_mjx.transfer import run_transfer_sweep
+
+HERE = Path(__file__).resolve().parents[1]
+
+
+def _sweep_file(runs: Path, name: str, base: str, grid: dict) -> Path:
+    """A sweep file over experiments/<base> (absolute path: the file lives with the runs)."""
+    path = runs / f"sweep-{name}.yaml"
+    path.write_text(yaml.safe_dump({"base": str(HERE / base), "grid": grid}))
+    return path
+
+
+def _keep_logs(point_dir: Path, dest: Path, prefix: str) -> None:
+    dest.mkdir(parents=True, exist_ok=True)
+    for f in ("metrics.jsonl", "eval.jsonl", "point.json", "transfer.json"):
+        if (point_dir / f).exists():
+            shutil.copy(point_dir / f, dest / f"{prefix}-{f}")
+
+
+def _evals(point_dir: Path) -> list[list[float]]:
+    """[[env steps, success], ...] of a transfer point (its one task)."""
+    rows = [json.loads(x) for x in (point_dir / "eval.jsonl").read_text().splitlines() if x.strip()]
+    return [[r["env_steps"], r["success"][0]] for r in rows]
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--family", required=True, choices=("springwall", "lwall", "railpush"))
+    p.add_argument("--out", required=True)
+    p.add_argument("--runs", default=None, help="run folders (default <out>/runs)")
+    p.add_argument("--seeds", default="0,1,2")
+    p.add_argument("--pre-set", nargs="*", default=[], help="key=value for every pretraining point")
+    p.add_argument("--transfer-set", nargs="*", default=[], help="key=value for every transfer point")
+    args = p.parse_args(argv)
+    fam, out = args.family, Path(args.out)
+    runs = Path(args.runs or out / "runs")
+    runs.mkdir(parents=True, exist_ok=True)
+    seeds = [int(s) for s in args.seeds.split(",")]
+    pre_over, tr_over = parse_overrides(args.pre_set), parse_overrides(args.transfer_set)
+    alpha2 = float(read_file(HERE / f"{fam}.yaml")["alpha2"])
+    logs = out / f"{fam}-logs"
+    results = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "family": fam, "seeds": seeds,
+               "pre_set": args.pre_set, "transfer_set": args.transfer_set, "wall_s": {}, "pretrain": {}, "transfer": {}}
+    path = out / "arm-results.json"
+
+    def save():
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(results, indent=1))
+        tmp.replace(path)
+
+    # 1. pretraining: ours + noinference in one program (α2 is traced), taskid in another
+    pre = {}
+    for name, base, grid in ((f"{fam}-pre", f"{fam}.yaml", {"alpha2": [alpha2, 0.0], "seed": seeds}),
+                             (f"{fam}-pre-taskid", f"{fam}-taskid.yaml", {"seed": seeds})):
+        t0 = time.perf_counter()
+        run_dir, summary, _ = run_sweep(_sweep_file(runs, name, base, grid), verbose=False, run_dir=str(runs),
+                                        overrides={**pre_over, "run_name": name})
+        results["wall_s"][name] = time.perf_counter() - t0
+        pre[name] = run_dir
+        results["pretrain"][name] = summary
+        for i in range(len(summary)):
+            _keep_logs(run_dir / "points" / str(i), logs, f"{name}-{i}")
+        save()
+        print(f"{name}: {results['wall_s'][name]:.0f}s  " + "  ".join(
+            f"{s['point']}: {s.get('success')}" for s in summary), flush=True)
+
+    # 2. transfer: the four methods at one budget, each a vmapped sweep over the seeds
+    tcfg = from_dict(tr_over, from_dict(read_file(HERE / f"transfer-{fam}.yaml")))
+    n = len(seeds)
+    points = {"ours": (pre[f"{fam}-pre"], list(range(n))), "noinference": (pre[f"{fam}-pre"], list(range(n, 2 * n))),
+              "taskid": (pre[f"{fam}-pre-taskid"], list(range(n))), "scratch": (None, None)}
+    for method, (sweep_dir, idx) in points.items():
+        t0 = time.perf_counter()
+        ckpts = None if sweep_dir is None else [sweep_dir / "points" / str(i) for i in idx]
+        name = f"{fam}-transfer-{method}"
+        run_dir, summary, _ = run_transfer_sweep(tcfg.replace(run_dir=str(runs), run_name=name), fam, method, ckpts,
+                                                 seeds, verbose=False)
+        results["wall_s"][name] = time.perf_counter() - t0
+        results["transfer"][method] = [
+            {"seed": s["point"]["seed"], "ckpt": s["point"]["ckpt"], "evals": _evals(run_dir / "points" / str(i))}
+            for i, s in enumerate(summary)]
+        for i in range(len(summary)):
+            _keep_logs(run_dir / "points" / str(i), logs, f"{name}-{i}")
+        save()
+        print(f"{name}: {results['wall_s'][name]:.0f}s  final success " +
+              " / ".join(f"{r['evals'][-1][1]:.2f}" for r in results["transfer"][method]), flush=True)
+
+
+if __name__ == "__main__":
+    main()
