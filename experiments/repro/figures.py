@@ -1,6 +1,7 @@
-"""Figures and the summary table for docs/results.md from experiments/repro/pointmass.py's output.
+"""Figures and the summary tables for docs/results.md.
 
-    python experiments/repro/figures.py --results DIR --out docs/figures --tag cpu
+    python experiments/repro/figures.py --results DIR --out docs/figures --tag cpu   # pointmass.py's output
+    python experiments/repro/figures.py --fig4 DIR/fig4-results.json --out docs/figures --tag cpu   # fig4.py's
 """
 
 from __future__ import annotations
@@ -125,14 +126,65 @@ def table(results: dict) -> str:
     return "\n".join(rows)
 
 
+METHOD_ORDER = ("ours", "noinference", "taskid", "scratch")
+
+
+def fig4(results: dict, out: Path, tag: str) -> Path:
+    """Transfer success over env steps per method (paper Fig. 4): mean and min-max over seeds."""
+    fig, ax = plt.subplots(figsize=(4.2, 3.0))
+    for method in METHOD_ORDER:
+        runs = results["transfer"].get(method)
+        if not runs:
+            continue
+        steps = np.asarray([s for s, _ in runs[0]["evals"]]) / 1e3
+        succ = np.asarray([[v for _, v in r["evals"]] for r in runs])
+        line, = ax.plot(steps, succ.mean(0), lw=1.5, label=f"{method} ({len(runs)} seeds)")
+        ax.fill_between(steps, succ.min(0), succ.max(0), color=line.get_color(), alpha=0.15)
+    ax.set_title(f"{results['family']}: transfer ({results['device']})", fontsize=8)
+    ax.set_xlabel("env steps of the transfer task (k)", fontsize=7)
+    ax.set_ylabel("eval success", fontsize=7)
+    ax.set_ylim(-0.03, 1.03)
+    ax.tick_params(labelsize=6)
+    ax.legend(fontsize=6)
+    return save_figure(fig, out / f"fig4-{results['family']}-{tag}.png", dpi=110)
+
+
+def fig4_table(results: dict) -> str:
+    """Per method: final success per seed, the first evaluation at success >= 0.8, and the
+    pretraining points' final success per task."""
+    rows = ["| method | final success per seed | env steps to 0.8 (per seed) |", "| --- | --- | --- |"]
+    for method in METHOD_ORDER:
+        runs = results["transfer"].get(method) or []
+        if not runs:
+            continue
+        final = " / ".join(f"{r['evals'][-1][1]:.2f}" for r in runs)
+        reach = " / ".join(next((f"{s / 1e3:g} k" for s, v in r["evals"] if v >= 0.8), "—") for r in runs)
+        rows.append(f"| {method} | {final} | {reach} |")
+    rows += ["", "| pretraining point | final success per task |", "| --- | --- |"]
+    for name, summary in results["pretrain"].items():
+        for s in summary:
+            rows.append(f"| {name} {s['point']} | {' / '.join(f'{v:.2f}' for v in s.get('success') or [])} |")
+    return "\n".join(rows)
+
+
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--results", required=True)
+    ap.add_argument("--results", help="pointmass.py's output folder")
+    ap.add_argument("--fig4", help="fig4.py's fig4-results.json")
     ap.add_argument("--out", default="docs/figures")
     ap.add_argument("--tag", default="cpu")
     args = ap.parse_args()
-    res_dir, out = Path(args.results), Path(args.out)
+    if not (args.results or args.fig4):
+        ap.error("give --results DIR or --fig4 FILE")
+    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.fig4:
+        results = json.loads(Path(args.fig4).read_text())
+        print(fig4(results, out, args.tag))
+        print(fig4_table(results))
+        if not args.results:
+            return
+    res_dir = Path(args.results)
     results = json.loads((res_dir / "pointmass-results.json").read_text())
     for name in results["experiments"]:
         print(trajectories(results, name, res_dir / f"{name}-trajectories.npz", out, args.tag))

@@ -1,19 +1,21 @@
-"""Paper Fig. 4 on one GPU in one call: pretrain, then transfer with all four methods, every seed vmapped.
+"""Paper Fig. 4 in one call: pretrain, then transfer with all four methods, every seed vmapped.
 
-    python experiments/repro/arm.py --family springwall --out $OUT [--seeds 0,1,2]
+    python experiments/repro/fig4.py --family springwall --out $OUT [--seeds 0,1,2]
         [--pre-set key=value ...] [--transfer-set key=value ...]
 
-1. Pretraining, two vmapped sweeps over the family's experiment files:
-   ``<family>.yaml`` with the grid alpha2 = [the file's α2, 0] x seeds (``ours`` and ``noinference``
-   differ only in α2, a traced setting: one program), and ``<family>-taskid.yaml`` x seeds.
+Families: the arm's springwall, lwall, railpush (a GPU job) and the point mass (left-right
+skills, transfer to left-then-right; minutes on a CPU).
+1. Pretraining, two vmapped sweeps over the family's experiment file ``<family>.yaml``: with the
+   grid alpha2 = [the file's α2, 0] x seeds (``ours`` and ``noinference`` differ only in α2, a
+   traced setting: one program), and with ``embedding: taskid`` x seeds (as ``<family>-taskid.yaml``).
 2. Transfer, four vmapped transfer sweeps (`skill_mjx.transfer.run_transfer_sweep`), one per method,
    every method at the same budget (``transfer-<family>.yaml`` plus ``--transfer-set``): ours from
    the α2 > 0 points, noinference from the α2 = 0 points, taskid from the taskid points, scratch
    over the same seeds.
-Writes ``<out>/arm-results.json`` (per method and seed: the transfer evaluation curve; per
-pretraining point: its final evaluation and the block's lift and table contact over its skills)
-and copies each point's small logs to ``<out>/<family>-logs/``. Run folders (checkpoints) stay
-under ``--runs``. The figure: ``experiments/repro/figures.py --arm <out>/arm-results.json``.
+Writes ``<out>/fig4-results.json`` (per method and seed: the transfer evaluation curve; per
+pretraining point: its final evaluation per task; wall time per stage) and copies each point's
+small logs to ``<out>/<family>-logs/``. Run folders (checkpoints) stay
+under ``--runs``. The figure: ``experiments/repro/figures.py --fig4 <out>/fig4-results.json``.
 """
 
 from __future__ import annotations
@@ -34,10 +36,10 @@ from skill_mjx.transfer import run_transfer_sweep
 HERE = Path(__file__).resolve().parents[1]
 
 
-def _sweep_file(runs: Path, name: str, base: str, grid: dict) -> Path:
+def _sweep_file(runs: Path, name: str, base: str, grid: dict, **settings) -> Path:
     """A sweep file over experiments/<base> (absolute path: the file lives with the runs)."""
     path = runs / f"sweep-{name}.yaml"
-    path.write_text(yaml.safe_dump({"base": str(HERE / base), "grid": grid}))
+    path.write_text(yaml.safe_dump({"base": str(HERE / base), **settings, "grid": grid}))
     return path
 
 
@@ -56,7 +58,7 @@ def _evals(point_dir: Path) -> list[list[float]]:
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--family", required=True, choices=("springwall", "lwall", "railpush"))
+    p.add_argument("--family", required=True, choices=("pointmass", "springwall", "lwall", "railpush"))
     p.add_argument("--out", required=True)
     p.add_argument("--runs", default=None, help="run folders (default <out>/runs)")
     p.add_argument("--seeds", default="0,1,2")
@@ -72,7 +74,7 @@ def main(argv=None) -> None:
     logs = out / f"{fam}-logs"
     results = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "family": fam, "seeds": seeds,
                "pre_set": args.pre_set, "transfer_set": args.transfer_set, "wall_s": {}, "pretrain": {}, "transfer": {}}
-    path = out / "arm-results.json"
+    path = out / "fig4-results.json"
 
     def save():
         tmp = path.with_suffix(".json.tmp")
@@ -81,10 +83,10 @@ def main(argv=None) -> None:
 
     # 1. pretraining: ours + noinference in one program (α2 is traced), taskid in another
     pre = {}
-    for name, base, grid in ((f"{fam}-pre", f"{fam}.yaml", {"alpha2": [alpha2, 0.0], "seed": seeds}),
-                             (f"{fam}-pre-taskid", f"{fam}-taskid.yaml", {"seed": seeds})):
+    for name, grid, settings in ((f"{fam}-pre", {"alpha2": [alpha2, 0.0], "seed": seeds}, {}),
+                                 (f"{fam}-pre-taskid", {"seed": seeds}, {"embedding": "taskid"})):
         t0 = time.perf_counter()
-        run_dir, summary, _ = run_sweep(_sweep_file(runs, name, base, grid), verbose=False, run_dir=str(runs),
+        run_dir, summary, _ = run_sweep(_sweep_file(runs, name, f"{fam}.yaml", grid, **settings), verbose=False, run_dir=str(runs),
                                         overrides={**pre_over, "run_name": name})
         results["wall_s"][name] = time.perf_counter() - t0
         pre[name] = run_dir
