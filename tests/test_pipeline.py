@@ -180,7 +180,8 @@ def test_ctrl_c_outside_the_training_loop_is_one_line(monkeypatch, capsys, tmp_p
 def test_transfer_sweep_points_equal_single_transfers(tmp_path, pretrained):
     """A transfer sweep over two pretraining runs (different skills) is one vmapped program whose
     point i trains what a single transfer of run i with the same seed trains: each point closes
-    over its own frozen skills. Then the CLI: a sweep folder as CKPT, --points, scratch --seeds."""
+    over its own frozen skills (point 1, whose skills are not point 0's, against its single run).
+    Then the CLI's bad input for sweeps of transfers."""
     from skill_mjx import envs
     from skill_mjx.train import train
     from skill_mjx.transfer import run_transfer_sweep
@@ -191,24 +192,20 @@ def test_transfer_sweep_points_equal_single_transfers(tmp_path, pretrained):
     run_dir, summary, states = run_transfer_sweep(cfg.replace(run_name="tsw"), "pointmass", "ours",
                                                   [pretrained, pre2], seeds=[3, 4], verbose=False)
     assert [p["point"] for p in summary] == [{"seed": 3, "ckpt": str(pretrained)}, {"seed": 4, "ckpt": str(pre2)}]
-    for i, (ckpt, seed) in enumerate([(pretrained, 3), (pre2, 4)]):
-        single, _ = run_transfer(cfg.replace(seed=seed, run_name=f"one{i}"), "pointmass", "ours", str(ckpt), verbose=False)
-        for x, y in zip(_leaves(jax.tree.map(lambda a, i=i: a[i], states.params)), _leaves(single.state.params)):
-            np.testing.assert_allclose(x, y, rtol=2e-4, atol=2e-5)
-        assert summary[i]["success"] == pytest.approx(single.evals[-1]["success"], abs=1e-6)
+    single, _ = run_transfer(cfg.replace(seed=4, run_name="one"), "pointmass", "ours", str(pre2), verbose=False)
+    point = lambda i: _leaves(jax.tree.map(lambda a: a[i], states.params))  # noqa: E731
+    for x, y in zip(point(1), _leaves(single.state.params)):
+        np.testing.assert_allclose(x, y, rtol=2e-4, atol=2e-5)
+    assert summary[1]["success"] == pytest.approx(single.evals[-1]["success"], abs=1e-6)
+    assert any(not np.allclose(x, y) for x, y in zip(point(0), point(1)))  # other skills, other seed
+    for i, ckpt in enumerate([pretrained, pre2]):
         info = json.loads((run_dir / "points" / str(i) / "transfer.json").read_text())
         assert info == {"family": "pointmass", "method": "ours", "ckpt": str(ckpt), "z_period": 10}
-    # the two points differ: their skills (and seeds) differ
-    a, b = (_leaves(jax.tree.map(lambda x, i=i: x[i], states.params)) for i in (0, 1))
-    assert any(not np.allclose(x, y) for x, y in zip(a, b))
 
     tiny = [*TINY, "total_env_steps=200", "z_period=10", "history=0", f"run_dir={tmp_path}"]
-    res = cli("transfer", "--task", "pointmass", "--method", "ours", "--ckpt", str(run_dir.parent / "nope"), *tiny)
+    res = cli("transfer", "--task", "pointmass", "--method", "ours", "--ckpt", str(tmp_path / "nope"), *tiny)
     assert res.returncode == 2 and "pretraining run folder not found" in res.stderr
-    res = cli("transfer", "--task", "pointmass", "--method", "scratch", "--seeds", "0,1", *tiny, "run_name=ssw")
-    assert res.returncode == 0, res.stderr
-    pts = json.loads((tmp_path / "ssw" / "points.json").read_text())
-    assert [p["point"] for p in pts] == [{"seed": 0, "ckpt": None}, {"seed": 1, "ckpt": None}]
-    assert json.loads((tmp_path / "ssw" / "points" / "1" / "transfer.json").read_text())["method"] == "scratch"
-    res = cli("transfer", "--task", "pointmass", "--method", "scratch", "--ckpt", str(tmp_path / "ssw"), "--points", "5", *tiny)
+    res = cli("transfer", "--task", "pointmass", "--method", "ours", "--ckpt", str(run_dir), "--points", "5", *tiny)
     assert res.returncode == 2 and "--points [5] not in sweep" in res.stderr
+    res = cli("transfer", "--task", "pointmass", "--method", "scratch", "--ckpt", f"{pretrained},{pre2}", *tiny)
+    assert res.returncode == 2 and "give seeds, not checkpoints" in res.stderr

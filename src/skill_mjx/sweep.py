@@ -12,6 +12,11 @@ The grid's Cartesian product is stacked into one batch of `TrainState`s and
 trained with ``jax.jit(jax.vmap(learner.step))``: one compile, every point in
 lock-step. Each point gets ``points/<i>/metrics.jsonl`` and ``eval.jsonl``;
 ``points.json`` lists the points and their final evaluation.
+
+`run_points` is the loop itself, for any list of points: each point's env is
+built inside the vmapped trace from that point's slice of an ``extras``
+pytree, so points may also differ in arrays their env closes over (a transfer
+sweep's frozen skills, `skill_mjx.transfer.run_transfer_sweep`).
 """
 
 from __future__ import annotations
