@@ -139,6 +139,7 @@ def test_sweep_one_point_per_axis(tmp_path):
     (["pretrain", "--task", "pointmas"], "unknown task 'pointmas' (did you mean 'pointmass'?)"),
     (["pretrain", "--config", "experiments/nope.yaml"], "experiment file not found: experiments/nope.yaml"),
     (["sweep", "--exp", "experiments/nope.yaml"], "experiment file not found"),
+    (["pretrain", "--task", "pointmass", "-:"], "unrecognized arguments: -:"),  # argparse's errors: one line too
 ])
 def test_bad_input_is_one_line_and_writes_nothing(tmp_path, args, message):
     res = cli(*args, *([f"run_dir={tmp_path}"] if args[0] == "pretrain" else []))

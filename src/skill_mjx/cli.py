@@ -156,8 +156,16 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """Bad arguments (e.g. an override that starts with '-') end in the CLI's one error line, not
+    argparse's usage text and SystemExit."""
+
+    def error(self, message):
+        raise ConfigError(message)
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="skill_mjx", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="skill_mjx", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("pretrain", help="learn the skill embedding on a task or family")
     p.add_argument("--task", default=None, help="task or family name (default: the config's)")
@@ -178,7 +186,11 @@ def main(argv: list[str] | None = None) -> int:
     s = sub.add_parser("sweep", help="a grid over traced settings as one vmapped program")
     s.add_argument("--exp", required=True, help="sweep file (.yaml/.toml)")
     s.set_defaults(func=cmd_sweep)
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     from skill_mjx.checkpoint import CheckpointError, CheckpointWarning
     from skill_mjx.envs import UnknownTaskError
     from skill_mjx.envs.scene import UnsafeSceneError
