@@ -8,7 +8,7 @@ import pytest
 from skill_mjx import networks as nw
 from skill_mjx.config import Config
 from skill_mjx.learner import hparams_from, make_networks
-from skill_mjx.losses import Params, make_loss
+from skill_mjx.losses import Params, make_loss, masked_means
 from skill_mjx.replay import Transition
 
 OBS, ACT, T, B = 4, 2, 3, 8
@@ -97,3 +97,19 @@ def test_inference_sees_the_action_only_when_asked(use_action):
     assert kernel.shape[0] == 10 + (2 if use_action else 0)
     moved = not np.allclose(net.apply(params, seg, a), net.apply(params, seg, a + 1.0))
     assert moved == use_action
+
+
+@pytest.mark.parametrize("mask", [
+    np.array([[1.0, 1.0, 0.0], [1.0, 0.0, 0.0]]),  # a partial mask
+    np.zeros((2, 3)),  # nothing valid: every mean is 0, not NaN
+])
+def test_masked_means_equal_a_loop_of_masked_means(mask):
+    """The single-reduction masked means against the plain loop Σ x·m / max(Σ m, 1), and the
+    gradient of one row reaching only that row's input."""
+    rows = [np.arange(6.0).reshape(2, 3), -np.ones((2, 3)), np.array([[3.0, -1.0, 8.0], [0.5, 9.0, 9.0]])]
+    got = masked_means([jnp.asarray(r) for r in rows], jnp.asarray(mask))
+    want = [float(np.sum(r * mask) / max(np.sum(mask), 1.0)) for r in rows]
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-6)
+    g = jax.grad(lambda xs: masked_means(xs, jnp.asarray(mask))[1])([jnp.asarray(r) for r in rows])
+    np.testing.assert_allclose(np.asarray(g[1]), mask / max(mask.sum(), 1.0))
+    assert not np.any(np.asarray(g[0])) and not np.any(np.asarray(g[2]))

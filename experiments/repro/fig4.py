@@ -30,6 +30,7 @@ import jax
 import yaml
 
 from skill_mjx.config import from_dict, parse_overrides, read_file
+from skill_mjx.metrics import read_jsonl
 from skill_mjx.sweep import run_sweep
 from skill_mjx.transfer import run_transfer_sweep
 
@@ -52,8 +53,7 @@ def _keep_logs(point_dir: Path, dest: Path, prefix: str) -> None:
 
 def _evals(point_dir: Path) -> list[list[float]]:
     """[[env steps, success], ...] of a transfer point (its one task)."""
-    rows = [json.loads(x) for x in (point_dir / "eval.jsonl").read_text().splitlines() if x.strip()]
-    return [[r["env_steps"], r["success"][0]] for r in rows]
+    return [[r["env_steps"], r["success"][0]] for r in read_jsonl(point_dir / "eval.jsonl")]
 
 
 def main(argv=None) -> None:

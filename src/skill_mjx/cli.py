@@ -100,32 +100,30 @@ def _int_list(text: str | None, what: str) -> list[int] | None:
         raise ConfigError(f"{what} must be comma-separated integers, got {text!r}") from None
 
 
-def transfer_targets(ckpt: str | None, points: list[int] | None) -> list[Path] | None:
-    """The pretraining runs a transfer names: None (one run or none), else a list (a sweep).
+def transfer_targets(ckpt: str | None, points: list[int] | None) -> list[Path]:
+    """The pretraining runs a transfer names ([] for none).
 
     ckpt: a run folder; a sweep folder (every point, or those in `points`); or run folders
     separated by commas."""
     from skill_mjx.transfer import sweep_ckpts
 
-    if ckpt is None:
-        if points is not None:
-            raise ConfigError("--points selects points of a sweep folder given as --ckpt; no --ckpt was given")
-        return None
-    runs = [Path(c) for c in ckpt.split(",") if c.strip()]
+    runs = [Path(c) for c in (ckpt or "").split(",") if c.strip()]
     for r in runs:
         if not r.is_dir():
             raise ConfigError(f"pretraining run folder not found: {r}")
-    if len(runs) == 1 and (runs[0] / "points").is_dir():
-        runs = sweep_ckpts(runs[0])
-        if points is not None:
-            bad = [i for i in points if not 0 <= i < len(runs)]
-            if bad:
-                raise ConfigError(f"--points {bad} not in sweep {ckpt} (points 0..{len(runs) - 1})")
-            runs = [runs[i] for i in points]
+    is_sweep = len(runs) == 1 and (runs[0] / "points").is_dir()
+    if points is not None and not is_sweep:
+        raise ConfigError("--points selects points of a sweep folder given as --ckpt; "
+                          + (f"{ckpt} is not one" if ckpt else "no --ckpt was given"))
+    if not is_sweep:
         return runs
-    if points is not None:
-        raise ConfigError(f"--points selects points of a sweep folder; {ckpt} is not one")
-    return runs if len(runs) > 1 else None
+    runs = sweep_ckpts(runs[0])
+    if points is None:
+        return runs
+    bad = [i for i in points if not 0 <= i < len(runs)]
+    if bad:
+        raise ConfigError(f"--points {bad} not in sweep {ckpt} (points 0..{len(runs) - 1})")
+    return [runs[i] for i in points]
 
 
 def cmd_transfer(args) -> int:
@@ -133,17 +131,15 @@ def cmd_transfer(args) -> int:
 
     check_method(args.method, None)
     cfg = _config_for(None, args.config, args.overrides, default_name=f"transfer-{args.task}")
-    seeds = _int_list(args.seeds, "--seeds")
+    seeds = _int_list(args.seeds, "--seeds") or []
     runs = transfer_targets(args.ckpt, _int_list(args.points, "--points"))
-    if runs is None and not (seeds and len(seeds) > 1):
-        if seeds:
-            cfg = cfg.replace(seed=seeds[0])
-        (result, _) = run_transfer(cfg, args.task, args.method, args.ckpt)
+    if max(len(runs), len(seeds)) <= 1:  # one run
+        (result, _) = run_transfer(cfg.replace(seed=seeds[0]) if seeds else cfg, args.task, args.method, args.ckpt)
         print(f"run folder: {result.run_dir}")
         return 0
-    if runs is None and args.ckpt is not None:  # one run, several controller seeds
-        runs = [Path(args.ckpt)] * len(seeds)
-    run_dir, _, _ = run_transfer_sweep(cfg, args.task, args.method, runs, seeds)
+    if len(runs) == 1:  # one pretraining run, several controller seeds
+        runs = runs * len(seeds)
+    run_dir, _, _ = run_transfer_sweep(cfg, args.task, args.method, runs or None, seeds or None)
     print(f"run folder: {run_dir}")
     return 0
 

@@ -196,6 +196,14 @@ def _transfer_info(family: str, method: str, ckpt, z_period: int) -> dict:
             "z_period": 1 if method == "scratch" else z_period}
 
 
+def _controller_config(config, family: str):
+    """(the transfer learner's config, the controller's z period): the family's transfer task,
+    no embedding (the controller is a flat agent), z_period default 10 steps."""
+    from skill_mjx.envs import resolve
+
+    return config.replace(embedding="none", z_period=0, task=resolve(family, stage="transfer")), config.z_period or 10
+
+
 def run_transfer(config, family: str, method: str, ckpt: str | None, **train_kw):
     """Train the controller (or, for ``scratch``, a flat policy) on `family`'s transfer task.
 
@@ -203,15 +211,11 @@ def run_transfer(config, family: str, method: str, ckpt: str | None, **train_kw)
     controller's period (default 10 steps) and its embedding is forced to
     ``none``.
     """
-    from skill_mjx.envs import resolve
     from skill_mjx.train import train
 
-    resolve(family, stage="transfer")
+    cfg, z_period = _controller_config(config, family)
     skills, _ = _skills_for(family, method, ckpt)
-    z_period = config.z_period or 10
-    env = transfer_env(family, method, skills, z_period)
-    cfg = config.replace(embedding="none", z_period=0, task=env.name)
-    result = train(cfg, env=env, **train_kw)
+    result = train(cfg, env=transfer_env(family, method, skills, z_period), **train_kw)
     if result.run_dir is not None:
         tmp = Path(result.run_dir) / "transfer.json.tmp"
         tmp.write_text(json.dumps(_transfer_info(family, method, ckpt, z_period)))
@@ -242,10 +246,9 @@ def run_transfer_sweep(config, family: str, method: str, ckpts: list | None = No
     Returns (sweep folder or None, per-point summaries, the final controller states stacked over points).
     """
     from skill_mjx.config import ConfigError
-    from skill_mjx.envs import resolve
     from skill_mjx.sweep import run_points
 
-    resolve(family, stage="transfer")
+    base, z_period = _controller_config(config, family)
     check_method(method, None)
     if config.devices != 1:
         raise ConfigError(f"a transfer sweep is one vmapped program on one device; remove devices={config.devices}")
@@ -259,9 +262,7 @@ def run_transfer_sweep(config, family: str, method: str, ckpts: list | None = No
     seeds = list(seeds) if seeds else [config.seed + i for i in range(len(ckpts))]
     if len(seeds) != len(ckpts):
         raise ConfigError(f"{len(seeds)} seeds for {len(ckpts)} pretraining runs; give one seed per run")
-    loaded = [_skills_for(family, method, c) for c in ckpts]
-    skills = [sk for sk, _ in loaded]
-    z_period = config.z_period or 10
+    skills = [_skills_for(family, method, c)[0] for c in ckpts]
     if method == "scratch":
         extras, nets = None, None
     else:
@@ -274,8 +275,6 @@ def run_transfer_sweep(config, family: str, method: str, ckpts: list | None = No
     def env_of(ex):
         return transfer_env(family, method, None if ex is None else Skills(nets, *ex), z_period)
 
-    env0 = env_of(None if extras is None else jax.tree.map(lambda x: x[0], extras))
-    base = config.replace(embedding="none", z_period=0, task=env0.name, seed=seeds[0])
     configs = [base.replace(seed=int(s)) for s in seeds]
     points = [{"seed": int(s), "ckpt": None if c is None else str(c)} for s, c in zip(seeds, ckpts)]
     files = [{"transfer.json": _transfer_info(family, method, c, z_period)} for c in ckpts]
