@@ -83,7 +83,7 @@ def test_resume_in_new_process_is_bit_identical(tmp_path, pretrained):
 def test_resume_refuses_to_change_the_architecture(pretrained):
     res = cli("pretrain", "--resume", "--run", str(pretrained), "embedding=bernoulli")
     assert res.returncode == 2
-    assert res.stderr.strip().splitlines() == ["error: cannot change embedding when resuming; only checkpoint_every, checkpoint_keep, total_env_steps"]
+    assert res.stderr.strip().splitlines() == ["error: cannot change embedding when resuming; only checkpoint_every, checkpoint_keep, time_limit_s, total_env_steps"]
 
 
 def test_transfer_keeps_frozen_policy_bit_identical(tmp_path, pretrained):
@@ -210,3 +210,32 @@ def test_transfer_sweep_points_equal_single_transfers(tmp_path, pretrained):
     assert res.returncode == 2 and "--points [5] not in sweep" in res.stderr
     res = cli("transfer", "--task", "pointmass", "--method", "scratch", "--ckpt", f"{pretrained},{pre2}", *tiny)
     assert res.returncode == 2 and "give seeds, not checkpoints" in res.stderr
+
+
+def test_time_limit_stops_after_a_chunk_and_the_run_resumes(tmp_path):
+    """time_limit_s: the loop stops after the chunk that passes it, with a final evaluation and
+    checkpoint there; resuming without the limit goes on to total_env_steps."""
+    cfg = _tiny(total_env_steps=3 * CHUNK, eval_every=0, time_limit_s=1e-6, run_dir=str(tmp_path), run_name="capped")
+    res = train(cfg, verbose=False)
+    assert res.time_limited and not res.interrupted
+    assert [r["env_steps"] for r in res.history] == [CHUNK]
+    assert [e["env_steps"] for e in res.evals] == [CHUNK]  # eval_every=0 evaluates only at the end: here
+    assert checkpoint.list_checkpoints(res.run_dir) == [CHUNK]
+    more = train(cfg.replace(time_limit_s=0.0), verbose=False, run_dir=res.run_dir, resume=True)
+    assert not more.time_limited
+    assert [r["env_steps"] for r in more.history] == [CHUNK, 2 * CHUNK, 3 * CHUNK]
+    assert checkpoint.list_checkpoints(res.run_dir)[-1] == 3 * CHUNK
+
+
+def test_sweep_time_limit_saves_every_point_where_it_stopped(tmp_path):
+    from skill_mjx.sweep import run_sweep
+
+    sweep = tmp_path / "sweep.yaml"
+    sweep.write_text(yaml.safe_dump({
+        "task": "pointmass-leftright", **{k: yaml.safe_load(v) for k, v in (o.split("=") for o in TINY)},
+        "total_env_steps": 5 * CHUNK, "time_limit_s": 1e-6, "grid": {"seed": [0, 1]}}))
+    run_dir, summary, _ = run_sweep(sweep, verbose=False, run_dir=str(tmp_path), overrides={"run_name": "sw"})
+    assert [(s["env_steps"], s["time_limited"]) for s in summary] == [(CHUNK, True)] * 2
+    for i in (0, 1):
+        assert checkpoint.list_checkpoints(run_dir / "points" / str(i)) == [CHUNK]
+        assert (run_dir / "points" / str(i) / "eval.jsonl").read_text().count("\n") == 1

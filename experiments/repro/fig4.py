@@ -12,6 +12,12 @@ skills, transfer to left-then-right; minutes on a CPU).
    every method at the same budget (``transfer-<family>.yaml`` plus ``--transfer-set``): ours from
    the α2 > 0 points, noinference from the α2 = 0 points, taskid from the taskid points, scratch
    over the same seeds.
+With ``time_limit_s`` in ``--pre-set`` the ours/noinference sweep stops at that wall-clock limit,
+and taskid then pretrains for the env steps it reached (the same budget; its own limit stays a
+safety net). Resumable: a stage already in ``<out>/fig4-results.json`` whose run folder is still there is not
+run again, so ``--stages pretrain`` and then ``--stages transfer`` (two calls, same ``--out``) split
+the work. Compiled programs go to a persistent XLA cache (``--cache``, default ``<runs>/xla-cache``):
+the ours and noinference transfer sweeps are the same program and compile once.
 Writes ``<out>/fig4-results.json`` (per method and seed: the transfer evaluation curve; per
 pretraining point: its final evaluation per task; wall time per stage) and copies each point's
 small logs to ``<out>/<family>-logs/``. Run folders (checkpoints) stay
@@ -35,6 +41,7 @@ from skill_mjx.sweep import run_sweep
 from skill_mjx.transfer import run_transfer_sweep
 
 HERE = Path(__file__).resolve().parents[1]
+METHODS = ("ours", "noinference", "taskid", "scratch")
 
 
 def _sweep_file(runs: Path, name: str, base: str, grid: dict, **settings) -> Path:
@@ -42,6 +49,12 @@ def _sweep_file(runs: Path, name: str, base: str, grid: dict, **settings) -> Pat
     path = runs / f"sweep-{name}.yaml"
     path.write_text(yaml.safe_dump({"base": str(HERE / base), **settings, "grid": grid}))
     return path
+
+
+def _set_aside(runs: Path, name: str) -> None:
+    """A run folder left by a stage that did not finish (a cut-off call) is renamed, not reused."""
+    if (runs / name).exists():
+        (runs / name).rename(runs / f"{name}.partial-{time.strftime('%Y%m%d-%H%M%S')}")
 
 
 def _keep_logs(point_dir: Path, dest: Path, prefix: str) -> None:
@@ -64,17 +77,39 @@ def main(argv=None) -> None:
     p.add_argument("--seeds", default="0,1,2")
     p.add_argument("--pre-set", nargs="*", default=[], help="key=value for every pretraining point")
     p.add_argument("--transfer-set", nargs="*", default=[], help="key=value for every transfer point")
+    p.add_argument("--stages", default="pretrain,transfer", help="which stages to run (finished ones are kept)")
+    p.add_argument("--methods", default=",".join(METHODS), help="transfer methods to run")
+    p.add_argument("--cache", default=None, help="persistent XLA compilation cache (default <runs>/xla-cache; '' = off)")
     args = p.parse_args(argv)
     fam, out = args.family, Path(args.out)
     runs = Path(args.runs or out / "runs")
     runs.mkdir(parents=True, exist_ok=True)
     seeds = [int(s) for s in args.seeds.split(",")]
+    stages, methods = set(args.stages.split(",")), [m for m in args.methods.split(",") if m]
+    if not stages <= {"pretrain", "transfer"} or not set(methods) <= set(METHODS):
+        p.error(f"--stages takes pretrain,transfer and --methods {','.join(METHODS)}")
+    cache = str(runs / "xla-cache") if args.cache is None else args.cache
+    if cache:
+        jax.config.update("jax_compilation_cache_dir", cache)
     pre_over, tr_over = parse_overrides(args.pre_set), parse_overrides(args.transfer_set)
     alpha2 = float(read_file(HERE / f"{fam}.yaml")["alpha2"])
     logs = out / f"{fam}-logs"
-    results = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "family": fam, "seeds": seeds,
-               "pre_set": args.pre_set, "transfer_set": args.transfer_set, "wall_s": {}, "pretrain": {}, "transfer": {}}
     path = out / "fig4-results.json"
+    results = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "family": fam, "seeds": seeds,
+               "pre_set": args.pre_set, "transfer_set": args.transfer_set, "wall_s": {}, "pretrain": {}, "transfer": {},
+               "run_dirs": {}}
+    if path.exists():  # resume: keep the finished stages of the same experiment
+        old = json.loads(path.read_text())
+        same = {k: old.get(k) for k in ("family", "seeds", "pre_set")} == {k: results[k] for k in ("family", "seeds", "pre_set")}
+        if not same:
+            p.error(f"{path} holds another experiment (family, seeds or --pre-set differ): give another --out")
+        results = {**old, "device": results["device"], "jax": results["jax"], "transfer_set": args.transfer_set}
+        if old.get("transfer_set") != args.transfer_set:
+            results["transfer"] = {}  # another transfer budget: the transfers run again
+
+    def finished(name: str) -> Path | None:
+        d = results.get("run_dirs", {}).get(name)
+        return runs / d if d is not None and (runs / d).is_dir() else None
 
     def save():
         tmp = path.with_suffix(".json.tmp")
@@ -85,37 +120,62 @@ def main(argv=None) -> None:
     pre = {}
     for name, grid, settings in ((f"{fam}-pre", {"alpha2": [alpha2, 0.0], "seed": seeds}, {}),
                                  (f"{fam}-pre-taskid", {"seed": seeds}, {"embedding": "taskid"})):
+        if finished(name) and name in results["pretrain"]:
+            pre[name] = finished(name)
+            print(f"{name}: kept from {pre[name]}", flush=True)
+            continue
+        if "pretrain" not in stages:
+            print(f"{name}: not run (--stages {args.stages}); no transfer from it", flush=True)
+            continue
+        over = {**pre_over, "run_name": name}
+        first = results["pretrain"].get(f"{fam}-pre")
+        if name != f"{fam}-pre" and first and first[0].get("time_limited"):
+            over["total_env_steps"] = first[0]["env_steps"]  # the budget ours and noinference reached
+        _set_aside(runs, name)
         t0 = time.perf_counter()
         run_dir, summary, _ = run_sweep(_sweep_file(runs, name, f"{fam}.yaml", grid, **settings), verbose=False, run_dir=str(runs),
-                                        overrides={**pre_over, "run_name": name})
+                                        overrides=over)
         results["wall_s"][name] = time.perf_counter() - t0
         pre[name] = run_dir
         results["pretrain"][name] = summary
+        results.setdefault("run_dirs", {})[name] = str(run_dir.resolve().relative_to(runs.resolve()))
         for i in range(len(summary)):
             _keep_logs(run_dir / "points" / str(i), logs, f"{name}-{i}")
         save()
-        print(f"{name}: {results['wall_s'][name]:.0f}s  " + "  ".join(
+        print(f"{name}: {results['wall_s'][name]:.0f}s, {summary[0].get('env_steps')} env steps a point"
+              f"{' (time limit)' if summary[0].get('time_limited') else ''}  " + "  ".join(
             f"{s['point']}: {s.get('success')}" for s in summary), flush=True)
 
     # 2. transfer: the four methods at one budget, each a vmapped sweep over the seeds
     tcfg = from_dict(tr_over, from_dict(read_file(HERE / f"transfer-{fam}.yaml")))
     n = len(seeds)
-    points = {"ours": (pre[f"{fam}-pre"], list(range(n))), "noinference": (pre[f"{fam}-pre"], list(range(n, 2 * n))),
-              "taskid": (pre[f"{fam}-pre-taskid"], list(range(n))), "scratch": (None, None)}
-    for method, (sweep_dir, idx) in points.items():
+    points = {"ours": (f"{fam}-pre", list(range(n))), "noinference": (f"{fam}-pre", list(range(n, 2 * n))),
+              "taskid": (f"{fam}-pre-taskid", list(range(n))), "scratch": (None, None)}
+    for method in methods if "transfer" in stages else []:
+        pre_name, idx = points[method]
+        if method in results["transfer"]:
+            print(f"{fam}-transfer-{method}: kept", flush=True)
+            continue
+        if pre_name is not None and pre_name not in pre:
+            print(f"{fam}-transfer-{method}: skipped, its pretraining {pre_name} has not run", flush=True)
+            continue
+        sweep_dir = pre.get(pre_name)
         t0 = time.perf_counter()
         ckpts = None if sweep_dir is None else [sweep_dir / "points" / str(i) for i in idx]
         name = f"{fam}-transfer-{method}"
+        _set_aside(runs, name)
         run_dir, summary, _ = run_transfer_sweep(tcfg.replace(run_dir=str(runs), run_name=name), fam, method, ckpts,
                                                  seeds, verbose=False)
         results["wall_s"][name] = time.perf_counter() - t0
+        results.setdefault("run_dirs", {})[name] = str(run_dir.resolve().relative_to(runs.resolve()))
         results["transfer"][method] = [
             {"seed": s["point"]["seed"], "ckpt": s["point"]["ckpt"], "evals": _evals(run_dir / "points" / str(i))}
             for i, s in enumerate(summary)]
         for i in range(len(summary)):
             _keep_logs(run_dir / "points" / str(i), logs, f"{name}-{i}")
         save()
-        print(f"{name}: {results['wall_s'][name]:.0f}s  final success " +
+        print(f"{name}: {results['wall_s'][name]:.0f}s, {summary[0].get('env_steps')} env steps a point"
+              f"{' (time limit)' if summary[0].get('time_limited') else ''}  final success " +
               " / ".join(f"{r['evals'][-1][1]:.2f}" for r in results["transfer"][method]), flush=True)
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 from skill_mjx.config import ConfigError, from_dict, load, parse_overrides
 
 EXPERIMENTS = Path(__file__).resolve().parents[2] / "experiments"
-RESUME_MAY_CHANGE = {"total_env_steps", "checkpoint_every", "checkpoint_keep"}
+RESUME_MAY_CHANGE = {"total_env_steps", "checkpoint_every", "checkpoint_keep", "time_limit_s"}
 
 
 def _config_for(task: str | None, config_path: str | None, overrides: list[str], default_name: str | None = None):

@@ -76,6 +76,7 @@ class Config:
     eval_samples: int = 8  # embedding samples per task
     checkpoint_every: int = 0  # env steps between full-state checkpoints; 0 = only the final one
     checkpoint_keep: int = 3  # newest checkpoints kept
+    time_limit_s: float = 0.0  # wall-clock cap of the training loop (compile included); 0 = none
     run_dir: str = "runs"
     run_name: str = ""  # "" = <task>-<timestamp>
 
@@ -101,7 +102,7 @@ _POSITIVE = (
     "total_env_steps", "latent_dim", "temperature", "num_envs", "replay_capacity", "batch_size", "seq_len",
     "updates_per_iter", "chunk_iters", "target_period", "eval_episodes", "eval_samples", "checkpoint_keep", "lr_policy", "lr_q", "lr_inference",
 )
-_NON_NEGATIVE = ("devices", "checkpoint_every", "eval_every", "z_period", "episode_length", "history", "learning_starts", "alpha1", "alpha2", "alpha3", "max_grad_norm", "seed", "lr_embedding", "lr_embedding_switch")
+_NON_NEGATIVE = ("devices", "checkpoint_every", "eval_every", "z_period", "episode_length", "history", "learning_starts", "alpha1", "alpha2", "alpha3", "max_grad_norm", "seed", "lr_embedding", "lr_embedding_switch", "time_limit_s")
 
 
 _INT_LIMIT = 2**31  # ints end up as int32 on the device (and seed in PRNGKey)

@@ -35,7 +35,7 @@ from skill_mjx.config import ConfigError, from_dict, read_file
 from skill_mjx.evaluation import make_evaluator
 from skill_mjx.learner import hparams_from, make_train_step
 from skill_mjx.metrics import MetricsWriter, to_python
-from skill_mjx.train import make_run_dir, per_task, write_run_config
+from skill_mjx.train import make_run_dir, out_of_time, per_task, write_run_config
 
 TRACED = ("alpha1", "alpha2", "alpha3", "lr_policy", "lr_q", "lr_inference", "lr_embedding", "lr_embedding_switch", "tau", "seed")
 
@@ -127,13 +127,15 @@ def run_points(base, configs: list, points: list[dict], env_of: Callable, extras
     eval_period = max(1, base.eval_every // per_chunk) if base.eval_every else n_chunks
     eval_key = jax.random.PRNGKey(10_000)
     finals = [None] * len(points)
+    done, time_limited, t_loop = n_chunks, False, time.perf_counter()
     for c in range(n_chunks):
         t0 = time.perf_counter()
         states, m = step(extras, states)
         m = jax.device_get(m)
         dt = time.perf_counter() - t0
         steps = (c + 1) * per_chunk
-        do_eval = (c + 1) % eval_period == 0 or c + 1 == n_chunks
+        time_limited = out_of_time(base, t_loop) and c + 1 < n_chunks
+        do_eval = (c + 1) % eval_period == 0 or c + 1 == n_chunks or time_limited
         ev = jax.device_get(evaluate(extras, states.params, states.norm, eval_key)) if do_eval else None
         for i in range(len(points)):
             mi = {k: v[i] for k, v in m.items()}
@@ -150,10 +152,17 @@ def run_points(base, configs: list, points: list[dict], env_of: Callable, extras
         if verbose:
             print(f"[{100 * (c + 1) / n_chunks:5.1f}%] chunk {c + 1}/{n_chunks} | {len(points)} points | "
                   f"{per_chunk * len(points) / dt:,.0f} env steps/s (all points)", flush=True)
+        if time_limited:
+            done = c + 1
+            if verbose:
+                print(f"time limit of {base.time_limit_s:g} s reached after chunk {done} ({steps:,} env steps a point); "
+                      "final evaluation and checkpoints saved", flush=True)
+            break
     if write:  # a final full-state checkpoint per point
         for i, (d, c) in enumerate(zip(point_dirs, configs)):
-            checkpoint.save(d, n_chunks * per_chunk, pick(states, i), c, extra={"chunk": n_chunks, "evals": -1}, keep=1)
-    summary = [{"point": p, **(f or {})} for p, f in zip(points, finals)]
+            checkpoint.save(d, done * per_chunk, pick(states, i), c, extra={"chunk": done, "evals": -1}, keep=1)
+    summary = [{"point": p, **(f or {}), **({"time_limited": True} if time_limited else {})}
+               for p, f in zip(points, finals)]
     if write:
         (run_dir / "points.json").write_text(json.dumps(summary, indent=1))
     if verbose:

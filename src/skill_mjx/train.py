@@ -44,7 +44,8 @@ class RunResult:
     history: list[dict]
     evals: list[dict]
     run_dir: Path | None
-    interrupted: bool = False
+    interrupted: bool = False  # stopped by a signal (checkpoint saved)
+    time_limited: bool = False  # stopped at ``time_limit_s`` (final evaluation and checkpoint saved)
 
 
 class CheckpointSaveError(checkpoint.CheckpointError):
@@ -414,7 +415,8 @@ def train(
             if not failed:  # after a failure it stays quiet (see _quiet_abandoned_writes)
                 absl_logger.setLevel(level)
 
-    interrupted = False
+    interrupted = time_limited = False
+    t_loop = time.perf_counter()
     with _StopFlag() as stop:
         for c in range(start_chunk, n_chunks):
             t0 = time.perf_counter()
@@ -434,7 +436,9 @@ def train(
             history.append(record)
             if writer:
                 writer.write(record)
-            if lead and ((c + 1) % eval_period == 0 or c + 1 == n_chunks):
+            time_limited = out_of_time(config, t_loop) and c + 1 < n_chunks  # every process stops after the same chunk
+            last = c + 1 == n_chunks or time_limited
+            if lead and ((c + 1) % eval_period == 0 or last):
                 ev = jax.device_get(evaluate(one(state.params), one(state.norm), eval_key))
                 ev_record = to_python({"env_steps": steps, "success": ev["success"], "return": ev["return"]})
                 evals.append(ev_record)
@@ -445,15 +449,26 @@ def train(
                 progress.report(steps, record["env_steps_per_s"] if c > start_chunk else None, record["return"],
                                 record["success"], last_eval)
             stopping = distributed.any_process(stop.signal is not None)  # all processes stop after the same chunk
-            if (c + 1) % ckpt_period == 0 or c + 1 == n_chunks or stopping:
+            if (c + 1) % ckpt_period == 0 or last or stopping:
                 save(c + 1)
+            if time_limited and not stopping:
+                if verbose:
+                    print(f"time limit of {config.time_limit_s:g} s reached after chunk {c + 1} ({steps:,} env steps); "
+                          "final evaluation and checkpoint saved", flush=True)
+                break
             if stopping:
                 interrupted = True
                 if verbose:
                     by = f"signal {stop.signal}" if stop.signal is not None else "a signal to another process"
                     print(f"stopped by {by} after chunk {c + 1}; checkpoint saved", flush=True)
                 break
-    return RunResult(learner, state, history, evals, run_dir, interrupted)
+    return RunResult(learner, state, history, evals, run_dir, interrupted, time_limited)
+
+
+def out_of_time(config: Config, t_start: float) -> bool:
+    """Whether the loop begun at `t_start` (perf_counter) has run ``time_limit_s`` or longer; decided on
+    all processes together (a collective when a limit is set), so that they stop after the same chunk."""
+    return bool(config.time_limit_s) and distributed.any_process(time.perf_counter() - t_start >= config.time_limit_s)
 
 
 def final_success(result: RunResult) -> np.ndarray:

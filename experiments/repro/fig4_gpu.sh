@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# Paper Fig. 4 for one arm family on one GPU at a reduced, stated budget, split into device calls
+# of under 10 minutes that share DIR (keep it on the machine between the calls; fig4.py resumes):
+#
+#   bash experiments/repro/fig4_gpu.sh springwall runs/f4-springwall pretrain
+#   bash experiments/repro/fig4_gpu.sh springwall runs/f4-springwall transfer ours,noinference
+#   bash experiments/repro/fig4_gpu.sh springwall runs/f4-springwall transfer taskid,scratch
+#
+# Pretraining (ours + noinference as one 6-point program, then taskid): 128 envs a point, batch
+# 256 x N=10, 8 updates per env step of all envs (replay ratio 160), capped at PRE_S seconds of
+# wall clock (compile included); taskid then trains for the env steps ours reached. Transfer: every
+# method TR_STEPS env steps (task steps) at 256 envs, 4 updates per controller step, TR_S seconds
+# as a safety cap. Everything else is the family's experiment files. At the end DIR's
+# fig4-results.json and a tarball of its small logs are copied to $OUT when it is set.
+set -euo pipefail
+FAMILY=${1:?family: springwall | lwall | railpush}
+DIR=${2:?output folder (kept between calls)}
+STAGE=${3:?pretrain | transfer}
+METHODS=${4:-ours,noinference,taskid,scratch}
+PY=${PY:-python3}
+PRE_S=${PRE_S:-200}
+TR_STEPS=${TR_STEPS:-2000000}
+TR_S=${TR_S:-200}
+PRE="num_envs=128 batch_size=256 seq_len=10 updates_per_iter=8 chunk_iters=50 eval_every=250000 total_env_steps=20000000 time_limit_s=$PRE_S"
+TR="num_envs=256 batch_size=256 updates_per_iter=4 chunk_iters=20 eval_every=250000 total_env_steps=$TR_STEPS time_limit_s=$TR_S"
+PYTHONUNBUFFERED=1 $PY experiments/repro/fig4.py --family "$FAMILY" --out "$DIR" --stages "$STAGE" --methods "$METHODS" \
+  --pre-set $PRE --transfer-set $TR
+if [ -n "${OUT:-}" ]; then
+  cp "$DIR/fig4-results.json" "$OUT/fig4-results-$FAMILY.json"
+  tar czf "$OUT/fig4-logs-$FAMILY.tgz" -C "$DIR" "$FAMILY-logs"
+fi
