@@ -15,8 +15,8 @@ skills, transfer to left-then-right; minutes on a CPU).
 With ``time_limit_s`` in ``--pre-set`` the ours/noinference sweep stops at that wall-clock limit,
 and taskid then pretrains for the env steps it reached (the same budget; its own limit stays a
 safety net). Resumable: a stage already in ``<out>/fig4-results.json`` whose run folder is still there is not
-run again, so ``--stages pretrain`` and then ``--stages transfer`` (two calls, same ``--out``) split
-the work. Compiled programs go to a persistent XLA cache (``--cache``, default ``<runs>/xla-cache``):
+run again, so ``--stages pretrain-ours``, ``--stages pretrain-taskid,transfer --methods ours`` and so
+on (calls with the same ``--out``) split the work. Compiled programs go to a persistent XLA cache (``--cache``, default ``<runs>/xla-cache``):
 the ours and noinference transfer sweeps are the same program and compile once.
 Writes ``<out>/fig4-results.json`` (per method and seed: the transfer evaluation curve; per
 pretraining point: its final evaluation per task; wall time per stage) and copies each point's
@@ -77,7 +77,8 @@ def main(argv=None) -> None:
     p.add_argument("--seeds", default="0,1,2")
     p.add_argument("--pre-set", nargs="*", default=[], help="key=value for every pretraining point")
     p.add_argument("--transfer-set", nargs="*", default=[], help="key=value for every transfer point")
-    p.add_argument("--stages", default="pretrain,transfer", help="which stages to run (finished ones are kept)")
+    p.add_argument("--stages", default="pretrain,transfer",
+                   help="pretrain (= pretrain-ours,pretrain-taskid), transfer; finished stages are kept")
     p.add_argument("--methods", default=",".join(METHODS), help="transfer methods to run")
     p.add_argument("--cache", default=None, help="persistent XLA compilation cache (default <runs>/xla-cache; '' = off)")
     args = p.parse_args(argv)
@@ -86,8 +87,10 @@ def main(argv=None) -> None:
     runs.mkdir(parents=True, exist_ok=True)
     seeds = [int(s) for s in args.seeds.split(",")]
     stages, methods = set(args.stages.split(",")), [m for m in args.methods.split(",") if m]
-    if not stages <= {"pretrain", "transfer"} or not set(methods) <= set(METHODS):
-        p.error(f"--stages takes pretrain,transfer and --methods {','.join(METHODS)}")
+    if not stages <= {"pretrain", "pretrain-ours", "pretrain-taskid", "transfer"} or not set(methods) <= set(METHODS):
+        p.error(f"--stages takes pretrain (= pretrain-ours,pretrain-taskid),transfer and --methods {','.join(METHODS)}")
+    if "pretrain" in stages:
+        stages |= {"pretrain-ours", "pretrain-taskid"}
     cache = str(runs / "xla-cache") if args.cache is None else args.cache
     if cache:
         jax.config.update("jax_compilation_cache_dir", cache)
@@ -118,13 +121,13 @@ def main(argv=None) -> None:
 
     # 1. pretraining: ours + noinference in one program (α2 is traced), taskid in another
     pre = {}
-    for name, grid, settings in ((f"{fam}-pre", {"alpha2": [alpha2, 0.0], "seed": seeds}, {}),
-                                 (f"{fam}-pre-taskid", {"seed": seeds}, {"embedding": "taskid"})):
+    for stage, name, grid, settings in (("pretrain-ours", f"{fam}-pre", {"alpha2": [alpha2, 0.0], "seed": seeds}, {}),
+                                        ("pretrain-taskid", f"{fam}-pre-taskid", {"seed": seeds}, {"embedding": "taskid"})):
         if finished(name) and name in results["pretrain"]:
             pre[name] = finished(name)
             print(f"{name}: kept from {pre[name]}", flush=True)
             continue
-        if "pretrain" not in stages:
+        if stage not in stages:
             print(f"{name}: not run (--stages {args.stages}); no transfer from it", flush=True)
             continue
         over = {**pre_over, "run_name": name}

@@ -2,9 +2,11 @@
 # Paper Fig. 4 for one arm family on one GPU at a reduced, stated budget, split into device calls
 # of under 10 minutes that share DIR (keep it on the machine between the calls; fig4.py resumes):
 #
-#   bash experiments/repro/fig4_gpu.sh springwall runs/f4-springwall pretrain
-#   bash experiments/repro/fig4_gpu.sh springwall runs/f4-springwall transfer ours,noinference
-#   bash experiments/repro/fig4_gpu.sh springwall runs/f4-springwall transfer taskid,scratch
+#   bash experiments/repro/fig4_gpu.sh springwall runs/f4-springwall pretrain-ours
+#   bash experiments/repro/fig4_gpu.sh springwall runs/f4-springwall pretrain-taskid,transfer ours
+#   bash experiments/repro/fig4_gpu.sh springwall runs/f4-springwall transfer noinference,taskid,scratch
+#
+# (fig4.py's --stages and --methods; finished stages are kept, so a call cut off can be repeated.)
 #
 # Pretraining (ours + noinference as one 6-point program, then taskid): 128 envs a point, batch
 # 256 x N=10, 8 updates per env step of all envs (replay ratio 160), capped at PRE_S seconds of
@@ -15,10 +17,10 @@
 set -euo pipefail
 FAMILY=${1:?family: springwall | lwall | railpush}
 DIR=${2:?output folder (kept between calls)}
-STAGE=${3:?pretrain | transfer}
+STAGE=${3:?stages: pretrain-ours, pretrain-taskid, transfer (comma-separated)}
 METHODS=${4:-ours,noinference,taskid,scratch}
 PY=${PY:-python3}
-PRE_S=${PRE_S:-200}
+PRE_S=${PRE_S:-300}
 TR_STEPS=${TR_STEPS:-2000000}
 TR_S=${TR_S:-200}
 PRE="num_envs=128 batch_size=256 seq_len=10 updates_per_iter=8 chunk_iters=50 eval_every=250000 total_env_steps=20000000 time_limit_s=$PRE_S"
