@@ -11,8 +11,8 @@
 # Pretraining (ours + noinference as one 6-point program, then taskid): 128 envs a point, batch
 # 256 x N=10, 8 updates per env step of all envs (replay ratio 160), capped at PRE_S seconds of
 # wall clock (compile included); taskid then trains for the env steps ours reached. Transfer: every
-# method TR_STEPS env steps (task steps) at 256 envs, 4 updates per controller step, TR_S seconds
-# as a safety cap. Everything else is the family's experiment files. At the end DIR's
+# method TR_STEPS env steps (task steps) at 256 envs, 16 updates per learner step (a controller
+# decision of z_period task steps, or one task step for scratch), TR_S seconds as a safety cap. Everything else is the family's experiment files. At the end DIR's
 # fig4-results.json and a tarball of its small logs are copied to $OUT when it is set.
 set -euo pipefail
 FAMILY=${1:?family: springwall | lwall | railpush}
@@ -20,14 +20,15 @@ DIR=${2:?output folder (kept between calls)}
 STAGE=${3:?stages: pretrain-ours, pretrain-taskid, transfer (comma-separated)}
 METHODS=${4:-ours,noinference,taskid,scratch}
 PY=${PY:-python3}
-PRE_S=${PRE_S:-300}
-TR_STEPS=${TR_STEPS:-2000000}
-TR_S=${TR_S:-200}
+PRE_S=${PRE_S:-190}
+TR_STEPS=${TR_STEPS:-1000000}
+TR_S=${TR_S:-150}
+STOP_S=${STOP_S:-0}  # > 0: stop fig4.py (SIGINT) after this many seconds; finished stages are kept and copied
 PRE="num_envs=128 batch_size=256 seq_len=10 updates_per_iter=8 chunk_iters=50 eval_every=250000 total_env_steps=20000000 time_limit_s=$PRE_S"
-TR="num_envs=256 batch_size=256 updates_per_iter=4 chunk_iters=20 eval_every=250000 total_env_steps=$TR_STEPS time_limit_s=$TR_S"
-PYTHONUNBUFFERED=1 $PY experiments/repro/fig4.py --family "$FAMILY" --out "$DIR" --stages "$STAGE" --methods "$METHODS" \
-  --pre-set $PRE --transfer-set $TR
-if [ -n "${OUT:-}" ]; then
+TR="num_envs=256 batch_size=256 updates_per_iter=16 chunk_iters=20 eval_every=250000 total_env_steps=$TR_STEPS time_limit_s=$TR_S"
+PYTHONUNBUFFERED=1 timeout -s INT "$STOP_S" $PY experiments/repro/fig4.py --family "$FAMILY" --out "$DIR" \
+  --stages "$STAGE" --methods "$METHODS" --pre-set $PRE --transfer-set $TR || echo "fig4.py stopped: exit $?"
+if [ -n "${OUT:-}" ] && [ -f "$DIR/fig4-results.json" ]; then
   cp "$DIR/fig4-results.json" "$OUT/fig4-results-$FAMILY.json"
   tar czf "$OUT/fig4-logs-$FAMILY.tgz" -C "$DIR" "$FAMILY-logs"
 fi
