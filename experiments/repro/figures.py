@@ -127,6 +127,7 @@ def table(results: dict) -> str:
 
 
 METHOD_ORDER = ("ours", "noinference", "taskid", "scratch")
+METHOD_COLOURS = dict(zip(METHOD_ORDER, ("C0", "C1", "C2", "C3")))
 
 
 def fig4(results: dict, out: Path, tag: str) -> Path:
@@ -138,7 +139,7 @@ def fig4(results: dict, out: Path, tag: str) -> Path:
             continue
         steps = np.asarray([s for s, _ in runs[0]["evals"]]) / 1e3
         succ = np.asarray([[v for _, v in r["evals"]] for r in runs])
-        line, = ax.plot(steps, succ.mean(0), lw=1.5, label=f"{method} ({len(runs)} seeds)")
+        line, = ax.plot(steps, succ.mean(0), lw=1.5, color=METHOD_COLOURS[method], label=f"{method} ({len(runs)} seeds)")
         ax.fill_between(steps, succ.min(0), succ.max(0), color=line.get_color(), alpha=0.15)
     ax.set_title(f"{results['family']}: transfer ({results['device']})", fontsize=8)
     ax.set_xlabel("env steps of the transfer task (k)", fontsize=7)
@@ -147,6 +148,45 @@ def fig4(results: dict, out: Path, tag: str) -> Path:
     ax.tick_params(labelsize=6)
     ax.legend(fontsize=6)
     return save_figure(fig, out / f"fig4-{results['family']}-{tag}.png", dpi=110)
+
+
+def fig4_pretraining(results: dict, logs: Path, out: Path, tag: str) -> Path:
+    """Pretraining curves of fig4.py's points from its copied logs (``<family>-logs``): per task,
+    training return (episodes ended in each chunk, a running mean) and eval success; a line a point,
+    coloured by method."""
+    from skill_mjx.metrics import read_jsonl
+
+    fam = results["family"]
+    groups: dict[str, list[int]] = {}
+    for name, summary in results["pretrain"].items():
+        for i, s in enumerate(summary):
+            method = "taskid" if name.endswith("-taskid") else ("ours" if s["point"].get("alpha2", 0) > 0 else "noinference")
+            groups.setdefault(method, []).append((name, i))
+    tasks = len(next(iter(results["pretrain"].values()))[0].get("success") or [0])
+    fig, axes = plt.subplots(2, tasks, figsize=(3.0 * tasks, 4.6), squeeze=False)
+    for method in METHOD_ORDER:
+        for name, i in groups.get(method, []):
+            m, ev = read_jsonl(logs / f"{name}-{i}-metrics.jsonl"), read_jsonl(logs / f"{name}-{i}-eval.jsonl")
+            for t in range(tasks):
+                pts = [(r["env_steps"] / 1e6, r["return"][t]) for r in m if r["return"][t] is not None]
+                if pts:
+                    x, y = np.asarray(pts).T
+                    k = max(1, len(y) // 20)  # a running mean over ~5 % of the run
+                    y = np.convolve(y, np.ones(k) / k, mode="valid")
+                    axes[0, t].plot(x[k - 1:], y, lw=0.8, color=METHOD_COLOURS[method], alpha=0.8)
+                axes[1, t].plot([r["env_steps"] / 1e6 for r in ev], [r["success"][t] for r in ev], lw=0.8, marker=".",
+                                color=METHOD_COLOURS[method], alpha=0.8)
+    for t in range(tasks):
+        axes[0, t].set_title(f"{fam} pretraining task {t}: return", fontsize=7)
+        axes[1, t].set_title(f"task {t}: eval success", fontsize=7)
+        axes[1, t].set_xlabel("env steps a point (M)", fontsize=7)
+        axes[1, t].set_ylim(-0.03, 1.03)
+        for ax in axes[:, t]:
+            ax.tick_params(labelsize=6)
+    handles = [plt.Line2D([], [], color=METHOD_COLOURS[m], label=f"{m} ({len(groups[m])} seeds)") for m in METHOD_ORDER if m in groups]
+    axes[0, 0].legend(handles=handles, fontsize=6)
+    fig.suptitle(f"{fam} pretraining ({results['device']})", fontsize=8)
+    return save_figure(fig, out / f"fig4-{fam}-pretraining-{tag}.png", dpi=110)
 
 
 def fig4_table(results: dict) -> str:
@@ -180,7 +220,11 @@ def main():
     out.mkdir(parents=True, exist_ok=True)
     if args.fig4:
         results = json.loads(Path(args.fig4).read_text())
-        print(fig4(results, out, args.tag))
+        if results["transfer"]:
+            print(fig4(results, out, args.tag))
+        logs = Path(args.fig4).parent / f"{results['family']}-logs"
+        if logs.is_dir():
+            print(fig4_pretraining(results, logs, out, args.tag))
         print(fig4_table(results))
         if not args.results:
             return
