@@ -80,7 +80,8 @@ def main(argv=None) -> None:
     p.add_argument("--stages", default="pretrain,transfer",
                    help="pretrain (= pretrain-ours,pretrain-taskid), transfer; finished stages are kept")
     p.add_argument("--methods", default=",".join(METHODS), help="transfer methods to run")
-    p.add_argument("--cache", default=None, help="persistent XLA compilation cache (default <runs>/xla-cache; '' = off)")
+    p.add_argument("--cache", default=None,
+                   help="persistent XLA compilation cache (default: $JAX_COMPILATION_CACHE_DIR, else <runs>/xla-cache; '' = off)")
     args = p.parse_args(argv)
     fam, out = args.family, Path(args.out)
     runs = Path(args.runs or out / "runs")
@@ -91,9 +92,8 @@ def main(argv=None) -> None:
         p.error(f"--stages takes pretrain (= pretrain-ours,pretrain-taskid),transfer and --methods {','.join(METHODS)}")
     if "pretrain" in stages:
         stages |= {"pretrain-ours", "pretrain-taskid"}
-    cache = str(runs / "xla-cache") if args.cache is None else args.cache
-    if cache:
-        jax.config.update("jax_compilation_cache_dir", cache)
+    if args.cache is not None or not jax.config.jax_compilation_cache_dir:
+        jax.config.update("jax_compilation_cache_dir", str(runs / "xla-cache") if args.cache is None else args.cache or None)
     pre_over, tr_over = parse_overrides(args.pre_set), parse_overrides(args.transfer_set)
     alpha2 = float(read_file(HERE / f"{fam}.yaml")["alpha2"])
     logs = out / f"{fam}-logs"
@@ -106,13 +106,20 @@ def main(argv=None) -> None:
         same = {k: old.get(k) for k in ("family", "seeds", "pre_set")} == {k: results[k] for k in ("family", "seeds", "pre_set")}
         if not same:
             p.error(f"{path} holds another experiment (family, seeds or --pre-set differ): give another --out")
-        results = {**old, "device": results["device"], "jax": results["jax"], "transfer_set": args.transfer_set}
+        results = {"run_dirs": {}, **old, "device": results["device"], "jax": results["jax"], "transfer_set": args.transfer_set}
         if old.get("transfer_set") != args.transfer_set:
             results["transfer"] = {}  # another transfer budget: the transfers run again
 
     def finished(name: str) -> Path | None:
-        d = results.get("run_dirs", {}).get(name)
+        d = results["run_dirs"].get(name)
         return runs / d if d is not None and (runs / d).is_dir() else None
+
+    def record(name: str, run_dir: Path, t0: float, summary: list) -> str:
+        """Note a finished stage's wall time and run folder; its budget as printed."""
+        results["wall_s"][name] = time.perf_counter() - t0
+        results["run_dirs"][name] = str(run_dir.resolve().relative_to(runs.resolve()))
+        limited = " (time limit)" if summary[0].get("time_limited") else ""
+        return f"{name}: {results['wall_s'][name]:.0f}s, {summary[0].get('env_steps')} env steps a point{limited}"
 
     def save():
         tmp = path.with_suffix(".json.tmp")
@@ -123,7 +130,7 @@ def main(argv=None) -> None:
     pre = {}
     for stage, name, grid, settings in (("pretrain-ours", f"{fam}-pre", {"alpha2": [alpha2, 0.0], "seed": seeds}, {}),
                                         ("pretrain-taskid", f"{fam}-pre-taskid", {"seed": seeds}, {"embedding": "taskid"})):
-        if finished(name) and name in results["pretrain"]:
+        if name in results["pretrain"] and finished(name):
             pre[name] = finished(name)
             print(f"{name}: kept from {pre[name]}", flush=True)
             continue
@@ -138,16 +145,13 @@ def main(argv=None) -> None:
         t0 = time.perf_counter()
         run_dir, summary, _ = run_sweep(_sweep_file(runs, name, f"{fam}.yaml", grid, **settings), verbose=False, run_dir=str(runs),
                                         overrides=over)
-        results["wall_s"][name] = time.perf_counter() - t0
+        done = record(name, run_dir, t0, summary)
         pre[name] = run_dir
         results["pretrain"][name] = summary
-        results.setdefault("run_dirs", {})[name] = str(run_dir.resolve().relative_to(runs.resolve()))
         for i in range(len(summary)):
             _keep_logs(run_dir / "points" / str(i), logs, f"{name}-{i}")
         save()
-        print(f"{name}: {results['wall_s'][name]:.0f}s, {summary[0].get('env_steps')} env steps a point"
-              f"{' (time limit)' if summary[0].get('time_limited') else ''}  " + "  ".join(
-            f"{s['point']}: {s.get('success')}" for s in summary), flush=True)
+        print(f"{done}  " + "  ".join(f"{s['point']}: {s.get('success')}" for s in summary), flush=True)
 
     # 2. transfer: the four methods at one budget, each a vmapped sweep over the seeds
     tcfg = from_dict(tr_over, from_dict(read_file(HERE / f"transfer-{fam}.yaml")))
@@ -169,17 +173,14 @@ def main(argv=None) -> None:
         _set_aside(runs, name)
         run_dir, summary, _ = run_transfer_sweep(tcfg.replace(run_dir=str(runs), run_name=name), fam, method, ckpts,
                                                  seeds, verbose=False)
-        results["wall_s"][name] = time.perf_counter() - t0
-        results.setdefault("run_dirs", {})[name] = str(run_dir.resolve().relative_to(runs.resolve()))
+        done = record(name, run_dir, t0, summary)
         results["transfer"][method] = [
             {"seed": s["point"]["seed"], "ckpt": s["point"]["ckpt"], "evals": _evals(run_dir / "points" / str(i))}
             for i, s in enumerate(summary)]
         for i in range(len(summary)):
             _keep_logs(run_dir / "points" / str(i), logs, f"{name}-{i}")
         save()
-        print(f"{name}: {results['wall_s'][name]:.0f}s, {summary[0].get('env_steps')} env steps a point"
-              f"{' (time limit)' if summary[0].get('time_limited') else ''}  final success " +
-              " / ".join(f"{r['evals'][-1][1]:.2f}" for r in results["transfer"][method]), flush=True)
+        print(f"{done}  final success " + " / ".join(f"{r['evals'][-1][1]:.2f}" for r in results["transfer"][method]), flush=True)
 
 
 if __name__ == "__main__":

@@ -157,12 +157,12 @@ def fig4_pretraining(results: dict, logs: Path, out: Path, tag: str) -> Path:
     from skill_mjx.metrics import read_jsonl
 
     fam = results["family"]
-    groups: dict[str, list[int]] = {}
+    groups: dict[str, list[tuple[str, int]]] = {}
     for name, summary in results["pretrain"].items():
         for i, s in enumerate(summary):
             method = "taskid" if name.endswith("-taskid") else ("ours" if s["point"].get("alpha2", 0) > 0 else "noinference")
             groups.setdefault(method, []).append((name, i))
-    tasks = len(next(iter(results["pretrain"].values()))[0].get("success") or [0])
+    tasks = len(next(iter(results["pretrain"].values()))[0]["success"])
     fig, axes = plt.subplots(2, tasks, figsize=(3.0 * tasks, 4.6), squeeze=False)
     for method in METHOD_ORDER:
         for name, i in groups.get(method, []):

@@ -127,7 +127,7 @@ def run_points(base, configs: list, points: list[dict], env_of: Callable, extras
     eval_period = max(1, base.eval_every // per_chunk) if base.eval_every else n_chunks
     eval_key = jax.random.PRNGKey(10_000)
     finals = [None] * len(points)
-    done, time_limited, t_loop = n_chunks, False, time.perf_counter()
+    t_loop = time.perf_counter()
     for c in range(n_chunks):
         t0 = time.perf_counter()
         states, m = step(extras, states)
@@ -153,11 +153,11 @@ def run_points(base, configs: list, points: list[dict], env_of: Callable, extras
             print(f"[{100 * (c + 1) / n_chunks:5.1f}%] chunk {c + 1}/{n_chunks} | {len(points)} points | "
                   f"{per_chunk * len(points) / dt:,.0f} env steps/s (all points)", flush=True)
         if time_limited:
-            done = c + 1
             if verbose:
-                print(f"time limit of {base.time_limit_s:g} s reached after chunk {done} ({steps:,} env steps a point); "
+                print(f"time limit of {base.time_limit_s:g} s reached after chunk {c + 1} ({steps:,} env steps a point); "
                       "final evaluation and checkpoints saved", flush=True)
             break
+    done = c + 1  # chunks trained: all, or up to the time limit
     if write:  # a final full-state checkpoint per point
         for i, (d, c) in enumerate(zip(point_dirs, configs)):
             checkpoint.save(d, done * per_chunk, pick(states, i), c, extra={"chunk": done, "evals": -1}, keep=1)
