@@ -16,6 +16,13 @@ EXP    ?= experiments/sweep-pointmass-alpha.yaml
 
 .PHONY: help install test pretrain transfer sweep video bench clean
 
+# JAX's persistent compile cache for the commands that train or evaluate (a second
+# `make pretrain` of the same shapes skips most of its compile: 40 s -> 23 s for the default
+# point-mass run on a 2-core CPU). Not for `make bench`, which times compiles.
+# JAX_COMPILATION_CACHE_DIR= (empty) turns it off.
+JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.jax_cache
+pretrain transfer sweep video plot eval explore: export JAX_COMPILATION_CACHE_DIR := $(JAX_COMPILATION_CACHE_DIR)
+
 help:
 	@echo "make pretrain TASK=<task|family> [CONFIG=file] [DEVICES=all|N] [ARGS='key=value ...']"
 	@echo "make transfer TASK=<family> CKPT=<run dir> [METHOD=ours|scratch|taskid|noinference]"
