@@ -28,6 +28,7 @@ help:
 	@echo "make transfer TASK=<family> CKPT=<run dir> [METHOD=ours|scratch|taskid|noinference]"
 	@echo "make transfer TASK=<family> CKPT=<sweep dir> [POINTS=0,1,2] | METHOD=scratch SEEDS=0,1,2   (one vmapped transfer sweep)"
 	@echo "make sweep EXP=experiments/<sweep>.yaml"
+	@echo "make export RUN=<run or sweep dir> TO=<new dir>   (skills without replay, for CKPT=)"
 	@echo "make test            CPU test suite"
 	@echo "make video TASK=...  render a rollout to runs/videos/<task>.gif"
 
@@ -53,6 +54,11 @@ transfer: $(STAMP)
 
 sweep: $(STAMP)
 	$(PY) -m skill_mjx sweep --exp $(EXP)
+
+# a pretraining run's (or sweep's) networks without its replay: a small folder that CKPT= accepts
+.PHONY: export
+export: $(STAMP)
+	$(PY) -m skill_mjx export --run $(RUN) --to $(TO) $(if $(STEP),--step $(STEP))
 
 video: $(STAMP)
 	mkdir -p runs/videos

@@ -212,6 +212,71 @@ def test_transfer_sweep_points_equal_single_transfers(tmp_path, pretrained):
     assert res.returncode == 2 and "give seeds, not checkpoints" in res.stderr
 
 
+def _size(folder: Path) -> int:
+    return sum(f.stat().st_size for f in Path(folder).rglob("*") if f.is_file())
+
+
+def test_skills_export_stands_in_for_its_run(tmp_path, pretrained):
+    """`skill_mjx export`: the networks and observation statistics without the replay or optimiser
+    state. A transfer sweep over [the run, its export] with one seed is one program whose two
+    points train the same controller; `skill_mjx.load` evaluates the export as the run."""
+    import skill_mjx
+    from skill_mjx import export
+    from skill_mjx.transfer import run_transfer_sweep
+
+    res = cli("export", "--run", str(pretrained), "--to", str(tmp_path / "skills"))
+    assert res.returncode == 0, res.stderr
+    dest = tmp_path / "skills"
+    info = json.loads((dest / export.SKILLS_FILE).read_text())
+    assert info == {"format": 1, "source": str(pretrained), "step": 400, "devices": 1}
+    meta = checkpoint.read_meta(dest, 400)
+    assert {leaf["path"].split("]")[0] + "]" for leaf in meta["leaves"]} == {"['params']", "['norm']"}
+    assert _size(dest) < _size(pretrained / "checkpoints") / 3  # the replay stays behind
+    a, _ = load_skills(pretrained)
+    b, _ = load_skills(dest)
+    assert a.nets == b.nets
+    for x, y in zip(_leaves((a.policy, a.embedding, a.inference, a.norm)), _leaves((b.policy, b.embedding, b.inference, b.norm))):
+        np.testing.assert_array_equal(x, y)
+    cfg = _tiny(total_env_steps=400, z_period=10, history=0, run_dir=str(tmp_path))
+    _, summary, states = run_transfer_sweep(cfg.replace(run_name="tsw"), "pointmass", "ours", [pretrained, dest],
+                                            seeds=[3, 3], verbose=False)
+    for x in _leaves(states.params):
+        np.testing.assert_array_equal(x[0], x[1])
+    assert summary[0]["success"] == summary[1]["success"]
+    ev_run, ev_export = skill_mjx.load(pretrained).evaluate(), skill_mjx.load(dest).evaluate()
+    np.testing.assert_array_equal(ev_run["return"], ev_export["return"])
+
+
+def test_skills_export_refuses_bad_input_and_leaves_nothing(tmp_path, pretrained):
+    from skill_mjx import export
+    from skill_mjx.config import ConfigError
+
+    (tmp_path / "taken").mkdir()
+    (tmp_path / "taken" / "keep.txt").write_text("mine")
+    with pytest.raises(ConfigError, match="exists; export to a new folder"):
+        export.export_skills(pretrained, tmp_path / "taken")
+    assert [f.name for f in (tmp_path / "taken").iterdir()] == ["keep.txt"]
+    empty = tmp_path / "empty"  # a run folder whose checkpoints are gone
+    empty.mkdir()
+    (empty / "config.yaml").write_text((pretrained / "config.yaml").read_text())
+    with pytest.raises(checkpoint.CheckpointError, match="no valid checkpoint to export"):
+        export.export_skills(empty, tmp_path / "out")
+    with pytest.raises(ConfigError, match="neither a run folder"):
+        export.export_skills(tmp_path / "taken", tmp_path / "out")
+    with pytest.raises(checkpoint.CheckpointError, match="checkpoint 123 "):
+        export.export_skills(pretrained, tmp_path / "out", step=123)
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["empty", "taken"]  # no export, no hidden temp folder
+    dest = export.export_skills(pretrained, tmp_path / "ok", step=400)  # a checkpoint named by its step
+    assert json.loads((dest / export.SKILLS_FILE).read_text())["step"] == 400
+    with pytest.raises(ConfigError, match="already a skills export"):
+        export.export_skills(dest, tmp_path / "again")
+    (dest / export.SKILLS_FILE).write_text("{not json")
+    with pytest.raises(ConfigError, match="skills.json is unreadable"):
+        load_skills(dest)
+    res = cli("export", "--run", str(tmp_path / "nope"), "--to", str(tmp_path / "x"))
+    assert res.returncode == 2 and res.stderr.strip().splitlines() == [f"error: run folder {tmp_path / 'nope'} does not exist"]
+
+
 def test_time_limit_stops_after_a_chunk_and_the_run_resumes(tmp_path):
     """time_limit_s: the loop stops after the chunk that passes it, with a final evaluation and
     checkpoint there; resuming without the limit goes on to total_env_steps."""
@@ -238,4 +303,14 @@ def test_sweep_time_limit_saves_every_point_where_it_stopped(tmp_path):
     assert [(s["env_steps"], s["time_limited"]) for s in summary] == [(CHUNK, True)] * 2
     for i in (0, 1):
         assert checkpoint.list_checkpoints(run_dir / "points" / str(i)) == [CHUNK]
+    # a sweep exports point by point, in the layout a transfer reads (CKPT=<sweep export>)
+    from skill_mjx.export import export_skills
+    from skill_mjx.transfer import sweep_ckpts
+
+    dest = export_skills(run_dir, tmp_path / "skills")
+    assert [p.name for p in sweep_ckpts(dest)] == ["0", "1"]
+    for i in (0, 1):
+        a, b = load_skills(run_dir / "points" / str(i))[0], load_skills(dest / "points" / str(i))[0]
+        for x, y in zip(_leaves((a.policy, a.embedding, a.norm)), _leaves((b.policy, b.embedding, b.norm))):
+            np.testing.assert_array_equal(x, y)
         assert (run_dir / "points" / str(i) / "eval.jsonl").read_text().count("\n") == 1

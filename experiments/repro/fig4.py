@@ -14,8 +14,10 @@ skills, transfer to left-then-right; minutes on a CPU).
    over the same seeds.
 With ``time_limit_s`` in ``--pre-set`` the ours/noinference sweep stops at that wall-clock limit,
 and taskid then pretrains for the env steps it reached (the same budget; its own limit stays a
-safety net). Resumable: a stage already in ``<out>/fig4-results.json`` whose run folder is still there is not
-run again, so ``--stages pretrain-ours``, ``--stages pretrain-taskid,transfer --methods ours`` and so
+safety net). Each finished pretraining sweep is exported (`skill_mjx.export`: the networks without the
+replay, ~1 MB a point) to ``<out>/skills/<name>``, and the transfers read those exports.
+Resumable: a stage already in ``<out>/fig4-results.json`` (a pretraining stage: with its skills
+export still there) is not run again, so ``--stages pretrain-ours``, ``--stages pretrain-taskid,transfer --methods ours`` and so
 on (calls with the same ``--out``) split the work. Compiled programs go to a persistent XLA cache (``--cache``, default ``<runs>/xla-cache``):
 the ours and noinference transfer sweeps are the same program and compile once.
 Writes ``<out>/fig4-results.json`` (per method and seed: the transfer evaluation curve; per
@@ -35,6 +37,7 @@ from pathlib import Path
 import jax
 import yaml
 
+from skill_mjx import export
 from skill_mjx.config import from_dict, parse_overrides, read_file
 from skill_mjx.metrics import read_jsonl
 from skill_mjx.sweep import run_sweep
@@ -96,7 +99,7 @@ def main(argv=None) -> None:
         jax.config.update("jax_compilation_cache_dir", str(runs / "xla-cache") if args.cache is None else args.cache or None)
     pre_over, tr_over = parse_overrides(args.pre_set), parse_overrides(args.transfer_set)
     alpha2 = float(read_file(HERE / f"{fam}.yaml")["alpha2"])
-    logs = out / f"{fam}-logs"
+    logs, skills = out / f"{fam}-logs", out / "skills"
     path = out / "fig4-results.json"
     results = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "family": fam, "seeds": seeds,
                "pre_set": args.pre_set, "transfer_set": args.transfer_set, "wall_s": {}, "pretrain": {}, "transfer": {},
@@ -111,8 +114,8 @@ def main(argv=None) -> None:
             results["transfer"] = {}  # another transfer budget: the transfers run again
 
     def finished(name: str) -> Path | None:
-        d = results["run_dirs"].get(name)
-        return runs / d if d is not None and (runs / d).is_dir() else None
+        """A finished pretraining stage's skills export (what transfer reads; it survives the run folders)."""
+        return skills / name if name in results["pretrain"] and export.is_export(skills / name / "points" / "0") else None
 
     def record(name: str, run_dir: Path, t0: float, summary: list) -> str:
         """Note a finished stage's wall time and run folder; its budget as printed."""
@@ -146,7 +149,8 @@ def main(argv=None) -> None:
         run_dir, summary, _ = run_sweep(_sweep_file(runs, name, f"{fam}.yaml", grid, **settings), verbose=False, run_dir=str(runs),
                                         overrides=over)
         done = record(name, run_dir, t0, summary)
-        pre[name] = run_dir
+        _set_aside(skills, name)
+        pre[name] = export.export_skills(run_dir, skills / name)  # networks without replay: small, portable
         results["pretrain"][name] = summary
         for i in range(len(summary)):
             _keep_logs(run_dir / "points" / str(i), logs, f"{name}-{i}")

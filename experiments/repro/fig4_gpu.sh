@@ -7,6 +7,8 @@
 #   bash experiments/repro/fig4_gpu.sh springwall runs/f4-springwall transfer noinference,taskid,scratch
 #
 # (fig4.py's --stages and --methods; finished stages are kept, so a call cut off can be repeated.)
+# The tarball holds the pretrained skills (DIR/skills, networks without replay): unpacked into DIR
+# with fig4-results.json beside it, a later call, on another machine, runs the transfers.
 #
 # Pretraining (ours + noinference as one 6-point program, then taskid): 128 envs a point, batch
 # 256 x N=10, 8 updates per env step of all envs (replay ratio 160), capped at PRE_S seconds of
@@ -30,5 +32,5 @@ PYTHONUNBUFFERED=1 timeout -s INT "$STOP_S" $PY experiments/repro/fig4.py --fami
   --stages "$STAGE" --methods "$METHODS" --pre-set $PRE --transfer-set $TR || echo "fig4.py stopped: exit $?"
 if [ -n "${OUT:-}" ] && [ -f "$DIR/fig4-results.json" ]; then
   cp "$DIR/fig4-results.json" "$OUT/fig4-results-$FAMILY.json"
-  tar czf "$OUT/fig4-logs-$FAMILY.tgz" -C "$DIR" "$FAMILY-logs"
+  tar czf "$OUT/fig4-logs-$FAMILY.tgz" -C "$DIR" "$FAMILY-logs" $(cd "$DIR" && ls -d skills 2>/dev/null)
 fi

@@ -384,10 +384,10 @@ def is_transfer_run(run_dir) -> bool:
 
 
 def _restore(run_dir: Path, env, step: int | None):
-    from skill_mjx.train import restore_run
+    from skill_mjx.export import restore_params
 
-    learner, state, _, _ = restore_run(run_dir, step=step, env=env, donate=False)
-    return learner.nets, state.params, state.norm
+    learner, params, norm, _, _ = restore_params(run_dir, step=step, env=env)
+    return learner.nets, params, norm
 
 
 def _check_run_dir(run_dir: Path) -> None:

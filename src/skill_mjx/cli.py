@@ -5,6 +5,7 @@
     transfer ... --ckpt SWEEP [--points 0,1,2] | --ckpt RUN1,RUN2 | --method scratch --seeds 0,1,2
              (several runs or seeds: one vmapped transfer sweep, one compile)
     sweep    --exp FILE
+    export   --run RUN|SWEEP --to DIR [--step N]   (networks + statistics, no replay: skill_mjx.export)
 
 Bad input (unknown keys or tasks, wrong types or ranges, missing files, a
 checkpoint that does not fit) ends in one line on stderr and exit status 2,
@@ -144,6 +145,17 @@ def cmd_transfer(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    from skill_mjx.export import export_skills
+
+    step = _int_list(args.step, "--step")
+    if step is not None and len(step) != 1:
+        raise ConfigError(f"--step takes one checkpoint step, got {args.step!r}")
+    dest = export_skills(args.run, args.to, step=step[0] if step else None)
+    print(f"skills exported: {dest}")
+    return 0
+
+
 def cmd_sweep(args) -> int:
     from skill_mjx.sweep import run_sweep
 
@@ -179,6 +191,11 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--config", default=None, help="experiment file; default experiments/transfer-<family>.yaml")
     t.add_argument("overrides", nargs="*", help="key=value overrides")
     t.set_defaults(func=cmd_transfer)
+    e = sub.add_parser("export", help="write a pretraining run's networks without its replay (a small folder for transfer)")
+    e.add_argument("--run", required=True, help="pretraining run folder, or a sweep folder (every point)")
+    e.add_argument("--to", required=True, help="new folder to write")
+    e.add_argument("--step", default=None, help="checkpoint step (default: the newest valid one)")
+    e.set_defaults(func=cmd_export)
     s = sub.add_parser("sweep", help="a grid over traced settings as one vmapped program")
     s.add_argument("--exp", required=True, help="sweep file (.yaml/.toml)")
     s.set_defaults(func=cmd_sweep)

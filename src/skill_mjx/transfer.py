@@ -136,11 +136,12 @@ class SkillEnv:
 
 
 def load_skills(run_dir):
-    """Restore a pretraining run's frozen pieces: (Skills, its Config)."""
-    from skill_mjx.train import restore_run
+    """Restore a pretraining run's (or a skills export's, `skill_mjx.export`) frozen pieces:
+    (Skills, its Config)."""
+    from skill_mjx.export import restore_params
 
-    learner, state, cfg, _ = restore_run(run_dir)
-    return Skills(learner.nets, state.params.policy, state.params.embedding, state.norm, state.params.inference), cfg
+    learner, params, norm, cfg, _ = restore_params(run_dir)
+    return Skills(learner.nets, params.policy, params.embedding, norm, params.inference), cfg
 
 
 def check_method(method: str, pre_cfg) -> None:
