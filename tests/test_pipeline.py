@@ -263,6 +263,9 @@ def test_skills_export_refuses_bad_input_and_leaves_nothing(tmp_path, pretrained
         export.export_skills(empty, tmp_path / "out")
     with pytest.raises(ConfigError, match="neither a run folder"):
         export.export_skills(tmp_path / "taken", tmp_path / "out")
+    (empty / "transfer.json").write_text("{}")
+    with pytest.raises(ConfigError, match="is a transfer run; export the pretraining run"):
+        export.export_skills(empty, tmp_path / "out")
     with pytest.raises(checkpoint.CheckpointError, match="checkpoint 123 "):
         export.export_skills(pretrained, tmp_path / "out", step=123)
     assert sorted(f.name for f in tmp_path.iterdir()) == ["empty", "taken"]  # no export, no hidden temp folder
