@@ -43,7 +43,8 @@ import numpy as np  # noqa: E402
 from skill_mjx import checkpoint, envs  # noqa: E402
 from skill_mjx.evaluation import rollout  # noqa: E402
 from skill_mjx.losses import segments  # noqa: E402
-from skill_mjx.train import read_run_config, restore_run  # noqa: E402
+from skill_mjx.export import restore_params  # noqa: E402
+from skill_mjx.train import read_run_config  # noqa: E402
 
 BLOCK_XY = slice(21, 23)  # arm observation: block position x, y (z at 23)
 BLOCK_Z, GOAL_XY = 23, slice(31, 33)
@@ -129,9 +130,9 @@ def aggregate(curves: list[tuple[np.ndarray, np.ndarray]]):
 
 
 def load_run(run_dir):
-    """Restore a pretraining run's final checkpoint: (nets, params, norm, config, env)."""
-    learner, state, cfg, env = restore_run(run_dir)
-    return learner.nets, state.params, state.norm, cfg, env
+    """Restore a pretraining run's (or a skills export's) final checkpoint: (nets, params, norm, config, env)."""
+    learner, params, norm, cfg, env = restore_params(run_dir)
+    return learner.nets, params, norm, cfg, env
 
 
 def sample_rollouts(nets, params, norm, env, episode_length: int, samples: int, seed: int = 0) -> dict:
