@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -224,11 +225,14 @@ def test_skills_export_stands_in_for_its_run(tmp_path, pretrained):
     from skill_mjx import export
     from skill_mjx.transfer import run_transfer_sweep
 
-    res = cli("export", "--run", str(pretrained), "--to", str(tmp_path / "skills"))
+    source = tmp_path / "source"  # a copy of the run, deleted once exported: the export stands alone
+    shutil.copytree(pretrained, source)
+    res = cli("export", "--run", str(source), "--to", str(tmp_path / "skills"))
     assert res.returncode == 0, res.stderr
+    shutil.rmtree(source)
     dest = tmp_path / "skills"
     info = json.loads((dest / export.SKILLS_FILE).read_text())
-    assert info == {"format": 1, "source": str(pretrained), "step": 400, "devices": 1}
+    assert info == {"format": 1, "source": str(source), "step": 400, "devices": 1}
     meta = checkpoint.read_meta(dest, 400)
     assert {leaf["path"].split("]")[0] + "]" for leaf in meta["leaves"]} == {"['params']", "['norm']"}
     assert _size(dest) < _size(pretrained / "checkpoints") / 3  # the replay stays behind

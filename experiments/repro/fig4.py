@@ -15,7 +15,7 @@ skills, transfer to left-then-right; minutes on a CPU).
 With ``time_limit_s`` in ``--pre-set`` the ours/noinference sweep stops at that wall-clock limit,
 and taskid then pretrains for the env steps it reached (the same budget; its own limit stays a
 safety net). Each finished pretraining sweep is exported (`skill_mjx.export`: the networks without the
-replay, ~1 MB a point) to ``<out>/skills/<name>``, and the transfers read those exports.
+replay) to ``<out>/skills/<name>``, and the transfers read those exports.
 Resumable: a stage already in ``<out>/fig4-results.json`` (a pretraining stage: with its skills
 export still there) is not run again, so ``--stages pretrain-ours``, ``--stages pretrain-taskid,transfer --methods ours`` and so
 on (calls with the same ``--out``) split the work. Compiled programs go to a persistent XLA cache (``--cache``, default ``<runs>/xla-cache``):
@@ -133,9 +133,9 @@ def main(argv=None) -> None:
     pre = {}
     for stage, name, grid, settings in (("pretrain-ours", f"{fam}-pre", {"alpha2": [alpha2, 0.0], "seed": seeds}, {}),
                                         ("pretrain-taskid", f"{fam}-pre-taskid", {"seed": seeds}, {"embedding": "taskid"})):
-        if name in results["pretrain"] and finished(name):
-            pre[name] = finished(name)
-            print(f"{name}: kept from {pre[name]}", flush=True)
+        if kept := finished(name):
+            pre[name] = kept
+            print(f"{name}: kept from {kept}", flush=True)
             continue
         if stage not in stages:
             print(f"{name}: not run (--stages {args.stages}); no transfer from it", flush=True)

@@ -148,10 +148,7 @@ def cmd_transfer(args) -> int:
 def cmd_export(args) -> int:
     from skill_mjx.export import export_skills
 
-    step = _int_list(args.step, "--step")
-    if step is not None and len(step) != 1:
-        raise ConfigError(f"--step takes one checkpoint step, got {args.step!r}")
-    dest = export_skills(args.run, args.to, step=step[0] if step else None)
+    dest = export_skills(args.run, args.to, step=args.step)
     print(f"skills exported: {dest}")
     return 0
 
@@ -194,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     e = sub.add_parser("export", help="write a pretraining run's networks without its replay (a small folder for transfer)")
     e.add_argument("--run", required=True, help="pretraining run folder, or a sweep folder (every point)")
     e.add_argument("--to", required=True, help="new folder to write")
-    e.add_argument("--step", default=None, help="checkpoint step (default: the newest valid one)")
+    e.add_argument("--step", type=int, default=None, help="checkpoint step (default: the newest valid one)")
     e.set_defaults(func=cmd_export)
     s = sub.add_parser("sweep", help="a grid over traced settings as one vmapped program")
     s.add_argument("--exp", required=True, help="sweep file (.yaml/.toml)")
