@@ -45,8 +45,17 @@ SCRIPT = textwrap.dedent("""
     _, restored, rcfg, _ = restore_run(res.run_dir)
     same = all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(unshard(s4.params)),
                                                     jax.tree.leaves(restored.params)))
+    # its skills export (one device's copy of the replicated networks) reads back the same networks
+    from skill_mjx.export import export_skills, restore_params
+    export_skills(res.run_dir, sys.argv[1] + "/dp-skills")
+    _, eparams, enorm, ecfg, _ = restore_params(sys.argv[1] + "/dp-skills")
+    export_same = ecfg.devices == 1 and all(
+        np.array_equal(a, b) for a, b in zip(jax.tree.leaves((restored.params, restored.norm)),
+                                             jax.tree.leaves((eparams, enorm))))
+    info = json.load(open(sys.argv[1] + "/dp-skills/skills.json"))
     print(json.dumps({
-        "train_devices": rcfg.devices, "restored_same": same, "chunks": len(res.history),
+        "train_devices": rcfg.devices, "restored_same": same, "export_same": export_same,
+        "export_devices": info["devices"], "chunks": len(res.history),
         "train_updates": m4["updates"], "evals": len(res.evals),
         "devices": len(jax.devices()),
         "placed_on": len(s4.params.q["params"]["MLP_0"]["Dense_0"]["kernel"].sharding.device_set),
@@ -79,6 +88,8 @@ def test_four_devices_match_one_device_with_the_same_total_batch(tmp_path):
     # train(devices=0) used all 4, wrote the resolved count, and its checkpoint restores on one device
     assert r["train_devices"] == 4 and r["chunks"] == 2 and r["train_updates"] > 0 and r["evals"] == 1
     assert r["restored_same"]
+    # ... and exports to skills that record the 4 devices and restore the same networks on one
+    assert r["export_same"] and r["export_devices"] == 4
 
 
 def test_shard_config_divides_and_names_what_does_not():
