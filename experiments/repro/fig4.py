@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import time
 from pathlib import Path
 
@@ -61,10 +60,7 @@ def _set_aside(runs: Path, name: str) -> None:
 
 
 def _keep_logs(point_dir: Path, dest: Path, prefix: str) -> None:
-    dest.mkdir(parents=True, exist_ok=True)
-    for f in ("metrics.jsonl", "eval.jsonl", "point.json", "transfer.json"):
-        if (point_dir / f).exists():
-            shutil.copy(point_dir / f, dest / f"{prefix}-{f}")
+    export.copy_logs(point_dir, dest, f"{prefix}-", ("metrics.jsonl", "eval.jsonl", "point.json", "transfer.json"))
 
 
 def _evals(point_dir: Path) -> list[list[float]]:

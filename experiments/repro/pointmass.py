@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import time
 from pathlib import Path
 
@@ -26,6 +25,7 @@ import numpy as np
 import yaml
 
 from skill_mjx import envs
+from skill_mjx.export import copy_logs
 from skill_mjx.evaluation import rollout
 from skill_mjx.losses import segments
 from skill_mjx.metrics import read_jsonl
@@ -166,10 +166,7 @@ def main():
         for i, d in enumerate(sorted((run_dir / "points").iterdir(), key=lambda p: int(p.name))):
             res, arr = analyse_point(d, jax.random.PRNGKey(123))
             keep = out / f"{name}{args.tag}-metrics"  # small per-point logs travel with the results
-            keep.mkdir(exist_ok=True)
-            for f in ("metrics.jsonl", "eval.jsonl", "point.json"):
-                if (d / f).exists():
-                    shutil.copy(d / f, keep / f"{i}-{f}")
+            copy_logs(d, keep, f"{i}-")
             points.append(res)
             arrays.update({f"point{i}_{k}": v for k, v in arr.items()})
         entry = name + args.tag

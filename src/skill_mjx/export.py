@@ -64,6 +64,15 @@ def restore_params(run_dir, step: int | None = None, env=None):
     return learner, tree["params"], tree["norm"], cfg, env
 
 
+def copy_logs(src, dest, prefix: str = "", names=_LOGS) -> None:
+    """Copy a run's small logs (`names` that exist in `src`) to `dest` as ``<prefix><name>``."""
+    src, dest = Path(src), Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in names:
+        if (src / name).is_file():
+            shutil.copy(src / name, dest / f"{prefix}{name}")
+
+
 def _read_info(path: Path) -> dict:
     try:
         info = json.loads((path / SKILLS_FILE).read_text())
@@ -90,9 +99,7 @@ def _export_run(run_dir: Path, dest: Path, step: int | None) -> None:
     dest.mkdir(parents=True)
     write_run_config(dest, one)
     checkpoint.save(dest, int(step), {"params": params, "norm": norm}, one, keep=1)
-    for name in _LOGS:
-        if (run_dir / name).is_file():
-            shutil.copy(run_dir / name, dest / name)
+    copy_logs(run_dir, dest)
     info = {"format": FORMAT, "source": str(run_dir), "step": int(step), "devices": cfg.devices}
     (dest / SKILLS_FILE).write_text(json.dumps(info, indent=1))
 
