@@ -13,7 +13,8 @@
 # Pretraining (ours + noinference as one 6-point program, then taskid): 128 envs a point, batch
 # 256 x N=10, 8 updates per env step of all envs (replay ratio 160), capped at PRE_S seconds of
 # wall clock (compile included); taskid then trains for the env steps ours reached. Transfer: every
-# method TR_STEPS env steps (task steps) at 256 envs, 16 updates per learner step (a controller
+# method TR_STEPS env steps (task steps; the default 1,024,000 is whole chunks for the skill methods
+# and scratch alike, since a run rounds its budget up to whole chunks) at 256 envs, 16 updates per learner step (a controller
 # decision of z_period task steps, or one task step for scratch), TR_S seconds as a safety cap. Everything else is the family's experiment files. At the end DIR's
 # fig4-results.json and a tarball of its small logs are copied to $OUT when it is set.
 set -euo pipefail
@@ -23,7 +24,7 @@ STAGE=${3:?stages: pretrain-ours, pretrain-taskid, transfer (comma-separated)}
 METHODS=${4:-ours,noinference,taskid,scratch}
 PY=${PY:-python3}
 PRE_S=${PRE_S:-190}
-TR_STEPS=${TR_STEPS:-1000000}
+TR_STEPS=${TR_STEPS:-1024000}  # whole chunks for every method: 4 x (20 x 256 x 50) = 200 x (20 x 256)
 TR_S=${TR_S:-150}
 STOP_S=${STOP_S:-0}  # > 0: stop fig4.py (SIGINT) after this many seconds; finished stages are kept and copied
 PRE="num_envs=128 batch_size=256 seq_len=10 updates_per_iter=8 chunk_iters=50 eval_every=250000 total_env_steps=20000000 time_limit_s=$PRE_S"
