@@ -309,10 +309,9 @@ def test_event_reader_checks_crc_and_applies_purge(tmp_path):
     w = tblog.TensorBoardWriter(tmp_path, ("a", "b"))
     for step in (100, 200, 300):
         w.write({"env_steps": step, "loss/critic": step / 100, "success": [None, 0.5]})
-    w.close()
+    assert tblog.read_scalars(tmp_path)["loss/critic"][-1] == (300, 3.0)  # on disk when write returns
     w = tblog.TensorBoardWriter(tmp_path, ("a", "b"))  # a resume from step 200: re-writes 200 and on
     w.write({"env_steps": 200, "loss/critic": 9.0})
-    w.close()
     got = tblog.read_scalars(tmp_path)
     assert got["loss/critic"] == [(100, 1.0), (200, 9.0)] and got["success/b"] == [(100, 0.5)]
     assert "success/a" not in got  # None (no finished episode) is skipped

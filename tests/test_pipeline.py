@@ -213,10 +213,6 @@ def test_transfer_sweep_points_equal_single_transfers(tmp_path, pretrained):
     assert res.returncode == 2 and "give seeds, not checkpoints" in res.stderr
 
 
-def _size(folder: Path) -> int:
-    return sum(f.stat().st_size for f in Path(folder).rglob("*") if f.is_file())
-
-
 def test_skills_export_stands_in_for_its_run(tmp_path, pretrained):
     """`skill_mjx export`: the networks and observation statistics without the replay or optimiser
     state. A transfer sweep over [the run, its export] with one seed is one program whose two
@@ -235,7 +231,10 @@ def test_skills_export_stands_in_for_its_run(tmp_path, pretrained):
     assert info == {"format": 1, "source": str(source), "step": 400, "devices": 1}
     meta = checkpoint.read_meta(dest, 400)
     assert {leaf["path"].split("]")[0] + "]" for leaf in meta["leaves"]} == {"['params']", "['norm']"}
-    assert _size(dest) < _size(pretrained / "checkpoints") / 3  # the replay stays behind
+    # the replay and optimiser state stay behind: a third of the run's array bytes at most (by the
+    # leaves' shapes, not the files, whose compression depends on tensorstore's version)
+    nbytes = lambda m: sum(np.prod(x["shape"], dtype=int) * np.dtype(x["dtype"]).itemsize for x in m["leaves"])  # noqa: E731
+    assert nbytes(meta) < nbytes(checkpoint.read_meta(pretrained, 400)) / 3
     a, _ = load_skills(pretrained)
     b, _ = load_skills(dest)
     assert a.nets == b.nets

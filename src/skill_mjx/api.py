@@ -391,9 +391,11 @@ def _restore(run_dir: Path, env, step: int | None):
 
 
 def _check_run_dir(run_dir: Path) -> None:
+    from skill_mjx.transfer import is_sweep_dir
+
     if not run_dir.is_dir():
         raise ConfigError(f"run folder {run_dir} does not exist")
-    if (run_dir / "points").is_dir() and not (run_dir / "checkpoints").is_dir():
+    if is_sweep_dir(run_dir):
         points = sorted(p.name for p in (run_dir / "points").iterdir() if p.is_dir())
         raise ConfigError(f"{run_dir} is a sweep folder; load one of its points, e.g. {run_dir / 'points' / (points or ['0'])[0]}")
 

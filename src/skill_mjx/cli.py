@@ -106,13 +106,13 @@ def transfer_targets(ckpt: str | None, points: list[int] | None) -> list[Path]:
 
     ckpt: a run folder; a sweep folder (every point, or those in `points`); or run folders
     separated by commas."""
-    from skill_mjx.transfer import sweep_ckpts
+    from skill_mjx.transfer import is_sweep_dir, sweep_ckpts
 
     runs = [Path(c) for c in (ckpt or "").split(",") if c.strip()]
     for r in runs:
         if not r.is_dir():
             raise ConfigError(f"pretraining run folder not found: {r}")
-    is_sweep = len(runs) == 1 and (runs[0] / "points").is_dir()
+    is_sweep = len(runs) == 1 and is_sweep_dir(runs[0])
     if points is not None and not is_sweep:
         raise ConfigError("--points selects points of a sweep folder given as --ckpt; "
                           + (f"{ckpt} is not one" if ckpt else "no --ckpt was given"))

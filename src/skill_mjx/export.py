@@ -110,14 +110,14 @@ def export_skills(run_dir, dest, step: int | None = None) -> Path:
     Raises ConfigError when `dest` exists or `run_dir` is neither a run nor a sweep folder, and
     the checkpoint errors when a run has no valid checkpoint; nothing is left at `dest` then.
     """
-    from skill_mjx.transfer import sweep_ckpts
+    from skill_mjx.transfer import is_sweep_dir, sweep_ckpts
 
     run_dir, dest = Path(run_dir), Path(dest)
     if dest.exists():
         raise ConfigError(f"{dest} exists; export to a new folder")
     if not run_dir.is_dir():
         raise ConfigError(f"run folder {run_dir} does not exist")
-    is_sweep = (run_dir / "points").is_dir() and not (run_dir / "checkpoints").is_dir()
+    is_sweep = is_sweep_dir(run_dir)
     if not is_sweep and not (run_dir / "config.yaml").is_file():
         raise ConfigError(f"{run_dir} is neither a run folder (config.yaml) nor a sweep folder (points/<i>)")
     if is_sweep and step is not None:

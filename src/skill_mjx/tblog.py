@@ -9,21 +9,25 @@ task's name (``success/left``, ``embedding/entropy/right``), the ``[T, T]``
 and evaluation records the prefix ``eval/``. Non-numeric and missing (None)
 values are skipped.
 
-A resumed run re-writes the chunks after its checkpoint: the event file is
-opened with ``purge_step`` = the first step written, so TensorBoard drops
-what earlier files logged from that step on (its restart rule), as the
-JSONL/CSV files are cut back.
+Each record is written synchronously, as the JSONL/CSV line is (no writer
+thread: tensorboardX's protobuf classes and our own TFRecord framing). A
+resumed run re-writes the chunks after its checkpoint: its new event file
+starts with a ``SessionLog.START`` at the first step written (a "purge
+step"), so TensorBoard drops what earlier files logged from that step on
+(its restart rule), as the JSONL/CSV files are cut back.
 
 `read_scalars(path)` reads event files back ({tag: [(step, value)]}),
 checking the TFRecord framing's masked CRC-32C and applying the same purge
-rule; it needs only tensorboardX's protobuf classes.
+rule.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import socket
 import struct
+import time
 import uuid
 import warnings
 from pathlib import Path
@@ -60,32 +64,42 @@ def scalars(record: dict[str, Any], task_names=None, prefix: str = "") -> Iterat
 
 
 class TensorBoardWriter:
-    """Scalars of records into one event file under `log_dir`, opened at the first record."""
+    """Scalars of records into one event file under `log_dir`, opened at the first record.
+
+    Written synchronously, like the JSONL/CSV files (each `write` appends its events and closes
+    the file; TFRecord framing, tensorboardX's protobuf classes): a record is on disk when
+    `write` returns, with no background thread whose queue an exit, a crash or a reader could
+    miss (tensorboardX's own writer queues events in a thread, and since 2.6.5 its ``flush``
+    no longer waits for that queue).
+    """
 
     def __init__(self, log_dir, task_names=None):
         self.log_dir = Path(log_dir)
         self.task_names = tuple(task_names or ())
-        self._writer = None
+        self.path: Path | None = None
 
     def write(self, record: dict[str, Any], prefix: str = "") -> None:
+        from tensorboardX.proto import event_pb2, summary_pb2
+
         from skill_mjx.metrics import to_python
 
         record = to_python(record)
         step = int(record.get("env_steps", 0))
-        if self._writer is None:
-            from tensorboardX import SummaryWriter
-
+        events = []
+        if self.path is None:
             # a unique suffix: a writer opened in the same second as another (a quick resume) gets its own file
-            self._writer = SummaryWriter(logdir=str(self.log_dir), purge_step=step, flush_secs=10,
-                                         filename_suffix=f".{os.getpid()}.{uuid.uuid4().hex[:8]}")
-        for tag, value in scalars(record, self.task_names, prefix):
-            self._writer.add_scalar(tag, value, step)
-        self._writer.flush()
-
-    def close(self) -> None:
-        if self._writer is not None:
-            self._writer.close()
-            self._writer = None
+            self.path = self.log_dir / (f"events.out.tfevents.{int(time.time()):010d}.{socket.gethostname()}"
+                                        f".{os.getpid()}.{uuid.uuid4().hex[:8]}")
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            # TensorBoard's restart rule: what earlier files logged at steps >= `step` is dropped
+            events += [event_pb2.Event(wall_time=time.time(), file_version="brain.Event:2"),
+                       event_pb2.Event(wall_time=time.time(), step=step,
+                                       session_log=event_pb2.SessionLog(status=event_pb2.SessionLog.START))]
+        values = [summary_pb2.Summary.Value(tag=tag, simple_value=value)
+                  for tag, value in scalars(record, self.task_names, prefix)]
+        events.append(event_pb2.Event(wall_time=time.time(), step=step, summary=summary_pb2.Summary(value=values)))
+        with self.path.open("ab") as f:
+            f.write(b"".join(frame_record(e.SerializeToString()) for e in events))
 
 
 class _Tee:
@@ -148,6 +162,12 @@ def masked_crc32c(data: bytes) -> int:
     """TFRecord's checksum: ((crc >> 15) | (crc << 17)) + 0xa282ead8, mod 2^32."""
     c = crc32c(data)
     return (((c >> 15) | (c << 17)) + 0xA282EAD8) & 0xFFFFFFFF
+
+
+def frame_record(data: bytes) -> bytes:
+    """One TFRecord: [len u64][masked crc(len) u32][data][masked crc(data) u32], little-endian."""
+    header = struct.pack("<Q", len(data))
+    return header + struct.pack("<I", masked_crc32c(header)) + data + struct.pack("<I", masked_crc32c(data))
 
 
 def read_records(path) -> Iterator[bytes]:

@@ -224,6 +224,11 @@ def run_transfer(config, family: str, method: str, ckpt: str | None, **train_kw)
     return result, skills
 
 
+def is_sweep_dir(path) -> bool:
+    """Whether `path` is a sweep folder (or a sweep's export): ``points/`` and no checkpoints of its own."""
+    return (Path(path) / "points").is_dir() and not (Path(path) / "checkpoints").is_dir()
+
+
 def sweep_ckpts(path) -> list[Path]:
     """The run folders of a pretraining sweep (`<sweep>/points/<i>`, in point order)."""
     from skill_mjx.config import ConfigError
