@@ -517,15 +517,17 @@ def measure_learner(job: dict, out: Out, deadline: float) -> None:
     """Our update alone: a 16-env null env (free steps) and `updates_per_iter` updates per
     iteration, replay pre-filled by warm-up chunks before timing."""
     env = null_env()
-    for B, dtype in [(B, d) for B in job["batches"] for d in job.get("dtypes", ["float32"])]:
+    variants = [tuple(v) for v in job.get("variants", [("float32", False)])]  # (compute_dtype, fold_bias)
+    for B, (dtype, fold) in [(B, v) for B in job["batches"] for v in variants]:
         rec = {"kind": "learner", "batch": B, "seq_len": SEQ_LEN, "envs": 16, "updates_per_iter": job["updates_per_iter"],
                "chunk_iters": job["chunk_iters"], "obs_size": env.obs_size, "action_size": env.action_size,
-               "compute_dtype": dtype}
+               "compute_dtype": dtype, "fold_bias": fold}
         if time.perf_counter() > deadline - 5:
             out.emit({**rec, "skipped": "job deadline"})
             continue
         try:
-            cfg = bench_config("null", 16, B, job["updates_per_iter"], job["chunk_iters"], learning_starts=0, compute_dtype=dtype)
+            cfg = bench_config("null", 16, B, job["updates_per_iter"], job["chunk_iters"], learning_starts=0, compute_dtype=dtype,
+                               fold_bias=fold)
             run_learner(cfg, env, out, rec, job["measure_s"], deadline)
         except Exception as e:  # noqa: BLE001
             out.emit({**rec, "error": f"{type(e).__name__}: {str(e)[:400]}"})
@@ -834,8 +836,9 @@ def plan(args, existing_done: set[str], tasks_known: list[str] | None) -> tuple[
              "envs": sizes[0], "rrs": rrs, "chunk_iters": C, "measure_s": measure_s, "est_s": 60 if quick else 240})
     if "learner" in sections:
         add({"id": "learner", "type": "learner", "batches": [16, 64] if quick else [256, 4096], "updates_per_iter": 5 if quick else 50,
-             "dtypes": ["float32", "bfloat16"],  # Config.compute_dtype: full vs mixed precision, side by side
-             "chunk_iters": 4 if quick else 10, "measure_s": measure_s, "est_s": 70 if quick else 200})  # H100: 4 rows > 128 s
+             # (Config.compute_dtype, Config.fold_bias) side by side: full vs mixed precision, bias folded into the matmul
+             "variants": [("float32", False), ("float32", True), ("bfloat16", False)],
+             "chunk_iters": 4 if quick else 10, "measure_s": measure_s, "est_s": 100 if quick else 300})  # H100: 4 rows > 128 s
 
     def family_jobs(fam):
         task = FAMILY_TASK.get(fam, fam)
@@ -924,6 +927,11 @@ def code_version() -> str:
     return h.hexdigest()[:12]
 
 
+def _variant(r: dict) -> str:
+    """A learner record's network variant: its hidden layers' dtype, and whether biases are folded."""
+    return r.get("compute_dtype", "float32") + (", bias folded" if r.get("fold_bias") else "")
+
+
 def record_key(r: dict) -> str:
     if r.get("kind") in ("job-status", "job-error", "device"):
         return f"{r.get('kind')}|{r.get('job')}"
@@ -931,6 +939,8 @@ def record_key(r: dict) -> str:
              r.get("what"), r.get("variant")]
     if r.get("compute_dtype", "float32") != "float32":  # keys of float32 records as before (merges keep working)
         parts.append(r["compute_dtype"])
+    if r.get("fold_bias"):
+        parts.append("fold_bias")
     return "|".join("" if p is None else str(p) for p in parts)
 
 
@@ -1098,7 +1108,7 @@ def _brief(r):
     if k == "brax":
         return f"brax {r['task']} {r['envs']} RR {r['rr']:.3g}: {_si(r.get('env_steps_per_s'))} env steps/s"
     if k == "learner":
-        return f"learner {r['batch']}x{r['seq_len']} {r.get('compute_dtype', 'float32')}: {_si(r.get('updates_per_s'))} upd/s"
+        return f"learner {r['batch']}x{r['seq_len']} {_variant(r)}: {_si(r.get('updates_per_s'))} upd/s"
     if k == "ablation":
         v = r.get("env_steps_per_s") or r.get("wrapped_env_steps_per_s")
         return f"ablation {r['what']}={r['variant']}" + (f" RR {r['rr']:.3g}" if r.get("rr") else "") + f": {_si(v)} env steps/s"
@@ -1200,8 +1210,8 @@ def render_markdown(data: dict) -> str:
         L.append("")
         L.append("| batch × N | hidden layers | updates/s | sampled transitions/s | compile s | peak memory | target |")
         L.append("|---|---|---|---|---|---|---|")
-        for r in sorted(lr, key=lambda r: (r["batch"], r.get("compute_dtype", "float32") != "float32")):
-            dt = r.get("compute_dtype", "float32")
+        for r in sorted(lr, key=lambda r: (r["batch"], r.get("compute_dtype", "float32") != "float32", bool(r.get("fold_bias")))):
+            dt = _variant(r)
             if r.get("error") or r.get("skipped"):
                 L.append(f"| {r['batch']}×{r['seq_len']} | {dt} | {r.get('error') or r.get('skipped')} | | | | |")
                 continue
@@ -1218,7 +1228,8 @@ def render_markdown(data: dict) -> str:
                  f"action {r0['action_size']}, 2 tasks) with {r0['updates_per_iter']} updates per iteration, so acting is "
                  "a negligible share; Table 1 networks (policy 100-100, Q 200-200, inference 100-100 over H+1 = 6 states), "
                  "Retrace over N = 10, Adam, Polyak target. Hidden layers bfloat16: `compute_dtype=bfloat16`, mixed "
-                 "precision (parameters, output layers, losses and Adam in float32).")
+                 "precision (parameters, output layers, losses and Adam in float32). Bias folded: `fold_bias=true`, each "
+                 "layer's bias inside its matmul (`networks.FoldedDense`: the same parameters, no bias-gradient reduction).")
         L.append("")
 
     # ablations: the speed choices, side by side in one process
@@ -1354,10 +1365,10 @@ def render_text(data: dict) -> str:
                      f"{_si(r.get('updates_per_s')):>8} {_s(r.get('compile_s')):>7} {_mem(r.get('peak_bytes')):>9}")
     for r in sorted((r for r in data["records"] if r.get("kind") == "learner"), key=lambda r: r["batch"]):
         if r.get("updates_per_s"):
-            lines.append(f"learner {r['batch']}x{r['seq_len']} {r.get('compute_dtype', 'float32')}: {_si(r['updates_per_s'])} updates/s, "
+            lines.append(f"learner {r['batch']}x{r['seq_len']} {_variant(r)}: {_si(r['updates_per_s'])} updates/s, "
                          f"{_si(r['sampled_transitions_per_s'])} transitions/s, compile {_s(r.get('compile_s'))} s")
         else:
-            lines.append(f"learner {r['batch']}x{r['seq_len']} {r.get('compute_dtype', 'float32')}: {r.get('error') or r.get('skipped')}")
+            lines.append(f"learner {r['batch']}x{r['seq_len']} {_variant(r)}: {r.get('error') or r.get('skipped')}")
     for r in sorted((r for r in data["records"] if r.get("kind") == "solve"), key=lambda r: r["method"]):
         if r.get("error"):
             lines.append(f"solve {r['method']}: ERROR {r['error'][:100]}")

@@ -206,3 +206,37 @@ def test_bfloat16_compute_matches_float32_and_trains():
     assert int(ts16.updates) > 0 and float(m["learner/skipped_updates"]) == 0.0
     assert np.isfinite(float(m["loss/critic"])) and all(
         bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(ts16.params))
+
+
+def test_folded_bias_is_the_same_networks_and_the_same_training():
+    """fold_bias=True ([x, 1] @ [W; b]): the same parameter tree and initial values as nn.Dense
+    (checkpoints interchangeable), the same outputs and gradients up to float32 rounding, and
+    two chunks of training from one seed that stay within rounding of the unfolded run's."""
+    cfg, cfgf = Config(**TINY), Config(**TINY, fold_bias=True)
+    env = envs.make(cfg.task)
+    lp, lf = make_train_step(cfg, env, donate=False), make_train_step(cfgf, env, donate=False)
+    ts, tsf = (lr.init(jax.random.PRNGKey(0), hparams_from(c)) for lr, c in ((lp, cfg), (lf, cfgf)))
+    assert jax.tree.structure(ts.params) == jax.tree.structure(tsf.params)
+    assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(ts.params), jax.tree.leaves(tsf.params)))
+    obs = jax.random.normal(jax.random.PRNGKey(1), (64, env.obs_size))
+    z = jax.random.normal(jax.random.PRNGKey(2), (64, lp.nets.z_dim))
+    act = jnp.tanh(jax.random.normal(jax.random.PRNGKey(3), (64, env.action_size)))
+    task = jnp.zeros((64,), jnp.int32)
+    # non-zero biases, so that the folded row really carries them
+    params = jax.tree.map(lambda x: x + 0.1 * jnp.sin(jnp.arange(x.size, dtype=x.dtype).reshape(x.shape)), ts.params)
+
+    def out(lr, p):
+        return jnp.sum(lr.nets.q_value(p.q, obs, act, z, task) ** 2) + jnp.sum(lr.nets.policy.apply(p.policy, obs, z)[0] ** 2)
+
+    np.testing.assert_allclose(out(lf, params), out(lp, params), rtol=1e-5)
+    gp, gf = jax.grad(lambda p: out(lp, p))(params), jax.grad(lambda p: out(lf, p))(params)
+    for a, b in zip(jax.tree.leaves((gp.q, gp.policy)), jax.tree.leaves((gf.q, gf.policy))):
+        np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5 * float(jnp.max(jnp.abs(a))))
+    assert float(jnp.max(jnp.abs(gf.q["params"]["MLP_0"]["Dense_0"]["bias"]))) > 0  # the bias row got a gradient
+    for _ in range(2):
+        ts, m = lp.step(ts)
+        tsf, mf = lf.step(tsf)
+    assert int(tsf.updates) == int(ts.updates) > 0
+    np.testing.assert_allclose(float(mf["loss/critic"]), float(m["loss/critic"]), rtol=1e-3)
+    for a, b in zip(jax.tree.leaves(ts.params), jax.tree.leaves(tsf.params)):
+        np.testing.assert_allclose(b, a, rtol=1e-3, atol=1e-4)

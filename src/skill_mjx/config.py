@@ -70,6 +70,7 @@ class Config:
     inference_action: bool = True  # q(z|a, s^H) (Eq. 3); False: q(z|s^H), states only (Fig. 1)
     normalize_obs: bool = True
     compute_dtype: str = "float32"  # hidden layers' arithmetic; "bfloat16": mixed precision (params, outputs, losses f32)
+    fold_bias: bool = False  # each layer's bias inside its matmul ([x, 1] @ [W; b]): same params, fewer GPU kernels (networks.FoldedDense)
     # evaluation (fixed protocol, skill_mjx.evaluation) and output
     eval_every: int = 20_000  # env steps between evaluations; 0 = only at the end
     eval_episodes: int = 4  # episodes per embedding sample

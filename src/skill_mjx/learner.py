@@ -63,9 +63,10 @@ def make_networks(config: Config, env) -> Networks:
     dim = {"taskid": env.num_tasks, "none": 0}.get(config.embedding, config.latent_dim)
     spec = EmbeddingSpec(config.embedding, dim, config.temperature)
     return Networks(
-        policy=nw.Policy(config.policy_hidden, env.action_size, dtype=config.compute_dtype),
-        q=nw.QNetwork(config.q_hidden, dtype=config.compute_dtype),
-        inference=nw.Inference(config.inference_hidden, spec.params_size, config.inference_action, dtype=config.compute_dtype),
+        policy=nw.Policy(config.policy_hidden, env.action_size, dtype=config.compute_dtype, fold_bias=config.fold_bias),
+        q=nw.QNetwork(config.q_hidden, dtype=config.compute_dtype, fold_bias=config.fold_bias),
+        inference=nw.Inference(config.inference_hidden, spec.params_size, config.inference_action, dtype=config.compute_dtype,
+                               fold_bias=config.fold_bias),
         embedding=nw.Embedding(spec.params_size),
         spec=spec,
         num_tasks=env.num_tasks,

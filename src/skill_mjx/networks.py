@@ -14,7 +14,7 @@ networks' state, `RunningStats`, applied before every network.
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Sequence
 
 import flax.linen as nn
 import jax
@@ -24,21 +24,46 @@ from flax import struct
 POLICY_LOG_STD_MIN, POLICY_LOG_STD_MAX = -5.0, 2.0
 
 
+class FoldedDense(nn.Module):
+    """`nn.Dense` with its bias folded into the matmul: ``[x, 1] @ [[W], [b]]``.
+
+    The same parameters (``kernel`` [in, out], ``bias`` [out], the same initialisers) and the
+    same function up to float rounding, so checkpoints are interchangeable with `nn.Dense`.
+    What differs is the backward pass: the bias gradient comes out of the weight-gradient
+    matmul as its last row, instead of a separate reduction over the batch (12 % of an update's
+    GPU time at 256 x 10, docs/performance.md §3f). `Config.fold_bias` picks it.
+    """
+
+    features: int
+    kernel_init: Any = nn.initializers.lecun_normal()
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x):
+        kernel = self.param("kernel", self.kernel_init, (x.shape[-1], self.features))
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
+        x1 = jnp.concatenate([x.astype(self.dtype), jnp.ones(x.shape[:-1] + (1,), self.dtype)], -1)
+        return x1 @ jnp.concatenate([kernel, bias[None]], 0).astype(self.dtype)
+
+
 class MLP(nn.Module):
     """Hidden layers compute in `dtype` (float32, or bfloat16 for mixed precision); the
-    parameters and the output layer stay float32, so outputs are float32 either way."""
+    parameters and the output layer stay float32, so outputs are float32 either way.
+    fold_bias: every layer a `FoldedDense` (same parameters, bias inside the matmul)."""
 
     hidden: Sequence[int]
     out: int
     final_scale: float = 1.0
     dtype: str = "float32"
+    fold_bias: bool = False
 
     @nn.compact
     def __call__(self, x):
-        for h in self.hidden:
-            x = nn.elu(nn.Dense(h, dtype=jnp.dtype(self.dtype))(x))
+        dense = FoldedDense if self.fold_bias else nn.Dense
+        for i, h in enumerate(self.hidden):  # names as nn.Dense's own, either way
+            x = nn.elu(dense(h, dtype=jnp.dtype(self.dtype), name=f"Dense_{i}")(x))
         init = nn.initializers.variance_scaling(self.final_scale, "fan_in", "uniform")
-        return nn.Dense(self.out, kernel_init=init, dtype=jnp.float32)(x)
+        return dense(self.out, kernel_init=init, dtype=jnp.float32, name=f"Dense_{len(self.hidden)}")(x)
 
 
 class Policy(nn.Module):
@@ -47,10 +72,11 @@ class Policy(nn.Module):
     hidden: Sequence[int]
     action_size: int
     dtype: str = "float32"
+    fold_bias: bool = False
 
     @nn.compact
     def __call__(self, obs, z):
-        out = MLP(self.hidden, 2 * self.action_size, final_scale=0.01, dtype=self.dtype)(jnp.concatenate([obs, z], -1))
+        out = MLP(self.hidden, 2 * self.action_size, final_scale=0.01, dtype=self.dtype, fold_bias=self.fold_bias)(jnp.concatenate([obs, z], -1))
         mean, log_std = jnp.split(out, 2, axis=-1)
         return mean, jnp.clip(log_std, POLICY_LOG_STD_MIN, POLICY_LOG_STD_MAX)
 
@@ -60,11 +86,12 @@ class QNetwork(nn.Module):
 
     hidden: Sequence[int]
     dtype: str = "float32"
+    fold_bias: bool = False
 
     @nn.compact
     def __call__(self, obs, action, z, task_onehot):
         x = jnp.concatenate([obs, action, z, task_onehot], -1)
-        return MLP(self.hidden, 1, dtype=self.dtype)(x)[..., 0]
+        return MLP(self.hidden, 1, dtype=self.dtype, fold_bias=self.fold_bias)(x)[..., 0]
 
 
 class Inference(nn.Module):
@@ -76,6 +103,7 @@ class Inference(nn.Module):
     params_size: int
     use_action: bool = True
     dtype: str = "float32"
+    fold_bias: bool = False
 
     @nn.compact
     def __call__(self, segment, action):
@@ -83,7 +111,7 @@ class Inference(nn.Module):
             return jnp.zeros(action.shape[:-1] + (0,))
         flat = segment.reshape(segment.shape[:-2] + (-1,))
         x = jnp.concatenate([flat, action], -1) if self.use_action else flat
-        return MLP(self.hidden, self.params_size, dtype=self.dtype)(x)
+        return MLP(self.hidden, self.params_size, dtype=self.dtype, fold_bias=self.fold_bias)(x)
 
 
 class Embedding(nn.Module):
