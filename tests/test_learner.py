@@ -228,6 +228,10 @@ def test_folded_bias_is_the_same_networks_and_the_same_training():
     def out(lr, p):
         return jnp.sum(lr.nets.q_value(p.q, obs, act, z, task) ** 2) + jnp.sum(lr.nets.policy.apply(p.policy, obs, z)[0] ** 2)
 
+    # the folded networks really fold: one concatenate for [x, 1] and one for [W; b] per layer,
+    # beside the input's own (so the comparisons below are not of one function with itself)
+    concats = lambda lr: str(jax.make_jaxpr(lambda p: out(lr, p))(params)).count("concatenate")  # noqa: E731
+    assert concats(lf) == concats(lp) + 2 * (len(cfg.q_hidden) + 1 + len(cfg.policy_hidden) + 1)
     np.testing.assert_allclose(out(lf, params), out(lp, params), rtol=1e-5)
     gp, gf = jax.grad(lambda p: out(lp, p))(params), jax.grad(lambda p: out(lf, p))(params)
     for a, b in zip(jax.tree.leaves((gp.q, gp.policy)), jax.tree.leaves((gf.q, gf.policy))):

@@ -59,10 +59,6 @@ def _set_aside(runs: Path, name: str) -> None:
         (runs / name).rename(runs / f"{name}.partial-{time.strftime('%Y%m%d-%H%M%S')}")
 
 
-def _keep_logs(point_dir: Path, dest: Path, prefix: str) -> None:
-    export.copy_logs(point_dir, dest, f"{prefix}-", ("metrics.jsonl", "eval.jsonl", "point.json", "transfer.json"))
-
-
 def _evals(point_dir: Path) -> list[list[float]]:
     """[[env steps, success], ...] of a transfer point (its one task)."""
     return [[r["env_steps"], r["success"][0]] for r in read_jsonl(point_dir / "eval.jsonl")]
@@ -149,7 +145,7 @@ def main(argv=None) -> None:
         pre[name] = export.export_skills(run_dir, skills / name)  # networks without replay: small, portable
         results["pretrain"][name] = summary
         for i in range(len(summary)):
-            _keep_logs(run_dir / "points" / str(i), logs, f"{name}-{i}")
+            export.copy_logs(run_dir / "points" / str(i), logs, f"{name}-{i}-")
         save()
         print(f"{done}  " + "  ".join(f"{s['point']}: {s.get('success')}" for s in summary), flush=True)
 
@@ -178,7 +174,7 @@ def main(argv=None) -> None:
             {"seed": s["point"]["seed"], "ckpt": s["point"]["ckpt"], "evals": _evals(run_dir / "points" / str(i))}
             for i, s in enumerate(summary)]
         for i in range(len(summary)):
-            _keep_logs(run_dir / "points" / str(i), logs, f"{name}-{i}")
+            export.copy_logs(run_dir / "points" / str(i), logs, f"{name}-{i}-")
         save()
         print(f"{done}  final success " + " / ".join(f"{r['evals'][-1][1]:.2f}" for r in results["transfer"][method]), flush=True)
 

@@ -32,7 +32,7 @@ from skill_mjx.config import ConfigError
 
 SKILLS_FILE = "skills.json"
 FORMAT = 1
-_LOGS = ("metrics.jsonl", "eval.jsonl", "point.json")
+_LOGS = ("metrics.jsonl", "eval.jsonl", "point.json", "transfer.json")  # a run's small logs (transfer.json: transfer runs)
 
 
 def is_export(path) -> bool:
@@ -64,11 +64,12 @@ def restore_params(run_dir, step: int | None = None, env=None):
     return learner, tree["params"], tree["norm"], cfg, env
 
 
-def copy_logs(src, dest, prefix: str = "", names=_LOGS) -> None:
-    """Copy a run's small logs (`names` that exist in `src`) to `dest` as ``<prefix><name>``."""
+def copy_logs(src, dest, prefix: str = "") -> None:
+    """Copy a run's small logs (those of metrics.jsonl, eval.jsonl, point.json, transfer.json that
+    exist in `src`) to `dest` as ``<prefix><name>``."""
     src, dest = Path(src), Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
-    for name in names:
+    for name in _LOGS:
         if (src / name).is_file():
             shutil.copy(src / name, dest / f"{prefix}{name}")
 
