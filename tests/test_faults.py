@@ -67,6 +67,10 @@ class Background:
     def __init__(self, root: Path):
         self.dir = root / "reference"
         self.proc = soak.Proc(soak.pretrain_args(self.dir, REF_CHUNKS, f"checkpoint_keep={REF_CHUNKS}"))
+        # Every run here is the same program: once the reference printed its first chunk, its
+        # programs are in the persistent compile cache, so the runs started after it (and the
+        # campaign's) load them instead of compiling them side by side on a cold cache.
+        self.proc.wait_progress(1)
         self.signalled = {sig: (root / sig.name, soak.Proc(soak.pretrain_args(root / sig.name, 50)))
                           for sig in (signal.SIGTERM, signal.SIGINT)}
         self._watchers = [threading.Thread(target=self._stop_after, args=(sig, proc, 2), daemon=True)
