@@ -113,16 +113,19 @@ def entropy_curves(results: dict, out: Path, tag: str) -> Path | None:
 
 
 def table(results: dict) -> str:
-    rows = ["| experiment | α1 | α2 | α3 | lr p(z|t) | seed | success per task | goals reached | inference error | H[p(z|t)] first → last |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    rows = ["| experiment | α1 | α2 | α3 | lr p(z|t) | seed | success per task | goals reached | inference error "
+            "| spread: pooled (per task) | H[p(z|t)] first → last |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, exp in results["experiments"].items():
         for p in exp["points"]:
             succ = " / ".join(f"{s:.2f}" for s in p["success"])
             ent = p.get("entropy") or []
             h = f"{_first(ent[0]):.2f} → {_first(ent[-1]):.2f}" if ent else "—"
+            per = p.get("trajectory_spread_per_task")  # results written before session 12 lack it
+            spread = f"{p['trajectory_spread']:.3f}" + (f" ({' / '.join(f'{s:.3f}' for s in per)})" if per else "")
             rows.append(f"| {name} | {p.get('alpha1', '—')} | {p['alpha2']} | {p.get('alpha3', '—')} | {_lr(p) or '—'} "
                         f"| {p['seed']} | {succ} "
-                        f"| {p['n_goals_reached']} | {p['inference_error_mean']:.3f} | {h} |")
+                        f"| {p['n_goals_reached']} | {p['inference_error_mean']:.3f} | {spread} | {h} |")
     return "\n".join(rows)
 
 

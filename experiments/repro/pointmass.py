@@ -78,6 +78,20 @@ def _analysis_fn(nets, env):
     return tasks, jax.jit(run)
 
 
+def trajectory_spread(xy, tasks) -> tuple[float, list[float]]:
+    """How far apart the sampled trajectories run: the standard deviation of the (x, y) position
+    across trajectories at each step, averaged over the steps and the two coordinates.
+
+    `xy` [n, steps, 2], `tasks` [n]. Returns (pooled over every trajectory of every task, one value
+    per task over that task's trajectories only). Pooled, two tasks that go to opposite sides
+    count as spread; per task, only the variety among one task's embedding samples does
+    (the distinctness of skills that Fig. 5 is about).
+    """
+    xy, tasks = np.asarray(xy, np.float64), np.asarray(tasks)
+    pooled = float(np.mean(np.std(xy, axis=0)))
+    return pooled, [float(np.mean(np.std(xy[tasks == t], axis=0))) for t in np.unique(tasks)]
+
+
 def analyse_point(point_dir: Path, key):
     skills, cfg = load_skills(point_dir)
     env = envs.make(cfg.task)
@@ -97,6 +111,7 @@ def analyse_point(point_dir: Path, key):
     inf_err = np.asarray(inf_err)
     metrics = read_jsonl(point_dir / "metrics.jsonl")
     kl = [r["embedding/kl"] for r in metrics]
+    spread = trajectory_spread(traj[:, :, :2], tasks)
     return {
         "task": cfg.task,
         "embedding": cfg.embedding,
@@ -115,7 +130,8 @@ def analyse_point(point_dir: Path, key):
         "entropy": [r["embedding/entropy"] for r in metrics],
         "train_success": [r.get("success") for r in metrics],
         "inference_error_mean": float(inf_err.mean()),
-        "trajectory_spread": float(np.mean(np.std(traj[:, :, :2], axis=0))),
+        "trajectory_spread": spread[0],  # pooled over tasks
+        "trajectory_spread_per_task": spread[1],
     }, {"traj": traj[:, :, :2].astype(np.float32), "tasks": np.asarray(tasks), "inf_err": inf_err.astype(np.float32)}
 
 

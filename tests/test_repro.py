@@ -1,0 +1,33 @@
+"""The reproduction scripts' own measures (experiments/repro), against hand-computed values."""
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+_PATH = Path(__file__).resolve().parents[1] / "experiments" / "repro" / "pointmass.py"
+
+
+@pytest.fixture(scope="module")
+def pointmass():
+    spec = importlib.util.spec_from_file_location("repro_pointmass", _PATH)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_trajectory_spread_pooled_and_per_task_by_hand(pointmass):
+    # 4 trajectories of 2 steps; step 0: task 0 at (0, 0) and (2, 0), task 1 at (10, 0) and (10, 4);
+    # step 1: all four at (1, 1), so every standard deviation there is 0 and the step mean halves.
+    xy = np.array([[[0, 0], [1, 1]], [[2, 0], [1, 1]], [[10, 0], [1, 1]], [[10, 4], [1, 1]]], float)
+    tasks = np.array([0, 0, 1, 1])
+    pooled, per_task = pointmass.trajectory_spread(xy, tasks)
+    # pooled at step 0: std of x over (0, 2, 10, 10) = sqrt(83 / 4), of y over (0, 0, 0, 4) = sqrt(3)
+    assert pooled == pytest.approx((np.sqrt(83 / 4) + np.sqrt(3)) / 2 / 2, rel=1e-12)
+    # task 0: x std 1, y std 0; task 1: x std 0, y std 2 (each then averaged over 2 coords, 2 steps)
+    assert per_task == pytest.approx([0.25, 0.5], rel=1e-12)
+    # one task's trajectories going to one place have no spread however far the other task's are
+    same = np.repeat(xy[:1], 2, axis=0)
+    _, per = pointmass.trajectory_spread(np.concatenate([same, xy[2:]]), tasks)
+    assert per[0] == 0.0 and per[1] == pytest.approx(0.5)
