@@ -1,23 +1,16 @@
 """The reproduction scripts' own measures (experiments/repro), against hand-computed values."""
 
-import importlib.util
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-_PATH = Path(__file__).resolve().parents[1] / "experiments" / "repro" / "pointmass.py"
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments" / "repro"))
+import pointmass  # noqa: E402
 
 
-@pytest.fixture(scope="module")
-def pointmass():
-    spec = importlib.util.spec_from_file_location("repro_pointmass", _PATH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_trajectory_spread_pooled_and_per_task_by_hand(pointmass):
+def test_trajectory_spread_pooled_and_per_task_by_hand():
     # 4 trajectories of 2 steps; step 0: task 0 at (0, 0) and (2, 0), task 1 at (10, 0) and (10, 4);
     # step 1: all four at (1, 1), so every standard deviation there is 0 and the step mean halves.
     xy = np.array([[[0, 0], [1, 1]], [[2, 0], [1, 1]], [[10, 0], [1, 1]], [[10, 4], [1, 1]]], float)

@@ -111,7 +111,7 @@ def analyse_point(point_dir: Path, key):
     inf_err = np.asarray(inf_err)
     metrics = read_jsonl(point_dir / "metrics.jsonl")
     kl = [r["embedding/kl"] for r in metrics]
-    spread = trajectory_spread(traj[:, :, :2], tasks)
+    spread, spread_per_task = trajectory_spread(traj[:, :, :2], tasks)
     return {
         "task": cfg.task,
         "embedding": cfg.embedding,
@@ -130,8 +130,8 @@ def analyse_point(point_dir: Path, key):
         "entropy": [r["embedding/entropy"] for r in metrics],
         "train_success": [r.get("success") for r in metrics],
         "inference_error_mean": float(inf_err.mean()),
-        "trajectory_spread": spread[0],  # pooled over tasks
-        "trajectory_spread_per_task": spread[1],
+        "trajectory_spread": spread,  # pooled over tasks
+        "trajectory_spread_per_task": spread_per_task,
     }, {"traj": traj[:, :, :2].astype(np.float32), "tasks": np.asarray(tasks), "inf_err": inf_err.astype(np.float32)}
 
 
