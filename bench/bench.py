@@ -1150,6 +1150,17 @@ def _targets(r, rw, bx, ratio, speedup):
     return ", ".join(out) or "—"
 
 
+def _table_head(L: list, title: str, columns: list) -> None:
+    """A section of the markdown: its heading and the header rows of its table."""
+    L += [f"## {title}", "", "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+
+
+def _error_row(cells: list, msg: str, ncols: int) -> str:
+    """A table row for a job that gave no numbers: its known cells, the message, blanks to `ncols`."""
+    cells = [*map(str, cells), msg]
+    return "|" + "".join(f" {c} |" if c else " |" for c in cells + [""] * (ncols - len(cells)))
+
+
 def render_markdown(data: dict) -> str:
     dev = data["device"]
     L = []
@@ -1181,15 +1192,13 @@ def render_markdown(data: dict) -> str:
     # Brax details
     bx_recs = [r for r in data["records"] if r.get("kind") == "brax"]
     if bx_recs:
-        L.append("## Brax SAC details")
-        L.append("")
-        L.append("| task | envs | batch (transitions) | updates/step | RR | env steps/s | updates/s | sampled transitions/s | "
-                 "t to eval 0 s | t to 1st trained eval s | training compile ≈ s | epochs measured |")
-        L.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        _table_head(L, "Brax SAC details", [
+            "task", "envs", "batch (transitions)", "updates/step", "RR", "env steps/s", "updates/s", "sampled transitions/s",
+            "t to eval 0 s", "t to 1st trained eval s", "training compile ≈ s", "epochs measured"])
         for r in sorted(bx_recs, key=lambda r: (r["task"], r["envs"])):
             if r.get("error") and not r.get("env_steps_per_s"):
-                L.append(f"| {r['task']} | {r['envs']} | {r.get('batch_transitions')} | {r.get('grad_updates_per_step')} | {_rrs(r.get('rr'))} | "
-                         f"error: {r['error'][:150]} | | | | | | |")
+                L.append(_error_row([r["task"], r["envs"], r.get("batch_transitions"), r.get("grad_updates_per_step"),
+                                     _rrs(r.get("rr"))], f"error: {r['error'][:150]}", 12))
                 continue
             L.append(f"| {r['task']} | {r['envs']} | {r['batch_transitions']} | {r['grad_updates_per_step']} | {_rrs(r['rr'])} | "
                      f"{_si(r.get('env_steps_per_s'))} | {_si(r.get('updates_per_s'))} | {_si(r.get('sampled_transitions_per_s'))} | "
@@ -1206,14 +1215,12 @@ def render_markdown(data: dict) -> str:
     # learner microbenchmark
     lr = [r for r in data["records"] if r.get("kind") == "learner"]
     if lr:
-        L.append("## Learner alone (replay pre-filled)")
-        L.append("")
-        L.append("| batch × N | hidden layers | updates/s | sampled transitions/s | compile s | peak memory | target |")
-        L.append("|---|---|---|---|---|---|---|")
+        _table_head(L, "Learner alone (replay pre-filled)", [
+            "batch × N", "hidden layers", "updates/s", "sampled transitions/s", "compile s", "peak memory", "target"])
         for r in sorted(lr, key=lambda r: (r["batch"], r.get("compute_dtype", "float32") != "float32", bool(r.get("fold_bias")))):
             dt = _variant(r)
             if r.get("error") or r.get("skipped"):
-                L.append(f"| {r['batch']}×{r['seq_len']} | {dt} | {r.get('error') or r.get('skipped')} | | | | |")
+                L.append(_error_row([f"{r['batch']}×{r['seq_len']}", dt], r.get("error") or r.get("skipped"), 7))
                 continue
             tgt = []
             if r["batch"] == 256:
@@ -1235,13 +1242,11 @@ def render_markdown(data: dict) -> str:
     # ablations: the speed choices, side by side in one process
     ab = [r for r in data["records"] if r.get("kind") == "ablation"]
     if ab:
-        L.append("## Ablations (side by side, one process)")
-        L.append("")
-        L.append("| what | variant | task | envs | RR (B×N, U) | env steps/s | updates/s | compile s |")
-        L.append("|---|---|---|---|---|---|---|---|")
+        _table_head(L, "Ablations (side by side, one process)", [
+            "what", "variant", "task", "envs", "RR (B×N, U)", "env steps/s", "updates/s", "compile s"])
         for r in ab:
             if r.get("error") or r.get("skipped"):
-                L.append(f"| {r['what']} | {r['variant']} | {r['task']} | {r['envs']} | | {r.get('error') or r.get('skipped')} | | |")
+                L.append(_error_row([r["what"], r["variant"], r["task"], r["envs"], ""], r.get("error") or r.get("skipped"), 8))
                 continue
             if r["what"] == "gate":
                 L.append(f"| gate | {r['variant']} | {r['task']} | {r['envs']} | {_rrs(r['rr'])} ({r['batch']}×{r['seq_len']}, "
@@ -1259,13 +1264,12 @@ def render_markdown(data: dict) -> str:
     # time to solve
     sv = [r for r in data["records"] if r.get("kind") == "solve"]
     if sv:
-        L.append(f"## Time to solve {SOLVE_TASK} (eval success ≥ {SOLVE_THRESHOLD})")
-        L.append("")
-        L.append("| method | envs | batch | updates/iter | RR | solved | wall s (compile incl.) | env steps | first eval s | best success |")
-        L.append("|---|---|---|---|---|---|---|---|---|---|")
+        _table_head(L, f"Time to solve {SOLVE_TASK} (eval success ≥ {SOLVE_THRESHOLD})", [
+            "method", "envs", "batch", "updates/iter", "RR", "solved", "wall s (compile incl.)", "env steps", "first eval s",
+            "best success"])
         for r in sorted(sv, key=lambda r: r["method"]):
             if r.get("error"):
-                L.append(f"| {r['method']} | {r.get('envs')} | | | | error: {r['error'][:150]} | | | | |")
+                L.append(_error_row([r["method"], r.get("envs"), "", "", ""], f"error: {r['error'][:150]}", 10))
                 continue
             batch = f"{r['batch']}×{r['seq_len']}" if r.get("batch") else f"{r.get('batch_transitions')} transitions"
             first = r.get("first_chunk_s") if r["method"] == "ours" else r.get("t_first_eval_s")
@@ -1302,11 +1306,10 @@ def render_markdown(data: dict) -> str:
 
 
 def _main_table(L, data, rows):
-    L.append("## Training speed vs the raw simulator and Brax SAC")
-    L.append("")
-    L.append("| section | task | envs | RR (B×N, U) | ours env steps/s | raw env steps/s (mjx / task / wrapped) | ratio | "
-             "Brax env steps/s | speed-up | updates/s (ours / Brax) | compile s (ours / Brax 1st eval) | peak memory (ours / Brax) | targets |")
-    L.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    _table_head(L, "Training speed vs the raw simulator and Brax SAC", [
+        "section", "task", "envs", "RR (B×N, U)", "ours env steps/s", "raw env steps/s (mjx / task / wrapped)", "ratio",
+        "Brax env steps/s", "speed-up", "updates/s (ours / Brax)", "compile s (ours / Brax 1st eval)",
+        "peak memory (ours / Brax)", "targets"])
     for r, rw, bx in rows:
         ours = r.get("env_steps_per_s")
         bare = rw.get("bare_env_steps_per_s")

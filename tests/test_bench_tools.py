@@ -70,3 +70,34 @@ def test_trace_summary_and_kernel_sources_from_known_intervals():
     top = s["top"][0]
     assert top["name"] == "input_reduce_fusion_9" and top["count_per_update"] == 1.0
     assert top["source"] == "transpose(jvp(Policy))/reduce_sum" and s["top"][1]["source"] is None
+
+
+def test_every_benchmark_table_row_has_its_headers_cell_count():
+    """bench.render_markdown on the committed results plus a failed job of every kind: each table's
+    rows, error rows included, have as many cells as its header (a short row shifts the columns)."""
+    import json
+
+    import bench
+
+    data = json.loads((Path(__file__).resolve().parents[1] / "docs" / "benchmarks.json").read_text())
+    data["records"] += [
+        dict(kind="brax", task="pointmass-leftright", envs=64, batch_transitions=100, grad_updates_per_step=2, rr=3.1, error="boom"),
+        dict(kind="learner", batch=256, seq_len=10, error="out of memory"),
+        dict(kind="learner", batch=512, seq_len=10, skipped="no time left", compute_dtype="bfloat16"),
+        dict(kind="ablation", what="gate", variant="mask", task="pointmass-4goal", envs=4, error="bad"),
+        dict(kind="solve", method="ours", envs=16, error="diverged"),
+    ]
+    tables, rows = {}, []
+    for line in bench.render_markdown(data).splitlines() + [""]:
+        if line.startswith("|"):
+            rows.append(line)
+        elif rows:
+            tables[rows[0]] = rows
+            rows = []
+    cells = lambda row: row.count("|") - 1  # noqa: E731  (no cell of these tables holds a '|')
+    assert len(tables) == 5  # training speed, Brax details, learner, ablations, time to solve
+    for header, body in tables.items():
+        assert set(body[1].strip("|").split("|")) == {"---"}, header
+        assert [cells(r) for r in body] == [cells(header)] * len(body), header
+    assert any("| out of memory |" in r for t in tables.values() for r in t)
+    assert any("| error: diverged |" in r for t in tables.values() for r in t)
