@@ -1150,9 +1150,10 @@ def _targets(r, rw, bx, ratio, speedup):
     return ", ".join(out) or "—"
 
 
-def _table_head(L: list, title: str, columns: list) -> None:
-    """A section of the markdown: its heading and the header rows of its table."""
+def _table_head(L: list, title: str, columns: list) -> int:
+    """A section of the markdown: its heading and the header rows of its table; returns the column count."""
     L += [f"## {title}", "", "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    return len(columns)
 
 
 def _error_row(cells: list, msg: str, ncols: int) -> str:
@@ -1192,13 +1193,13 @@ def render_markdown(data: dict) -> str:
     # Brax details
     bx_recs = [r for r in data["records"] if r.get("kind") == "brax"]
     if bx_recs:
-        _table_head(L, "Brax SAC details", [
+        ncols = _table_head(L, "Brax SAC details", [
             "task", "envs", "batch (transitions)", "updates/step", "RR", "env steps/s", "updates/s", "sampled transitions/s",
             "t to eval 0 s", "t to 1st trained eval s", "training compile ≈ s", "epochs measured"])
         for r in sorted(bx_recs, key=lambda r: (r["task"], r["envs"])):
             if r.get("error") and not r.get("env_steps_per_s"):
                 L.append(_error_row([r["task"], r["envs"], r.get("batch_transitions"), r.get("grad_updates_per_step"),
-                                     _rrs(r.get("rr"))], f"error: {r['error'][:150]}", 12))
+                                     _rrs(r.get("rr"))], f"error: {r['error'][:150]}", ncols))
                 continue
             L.append(f"| {r['task']} | {r['envs']} | {r['batch_transitions']} | {r['grad_updates_per_step']} | {_rrs(r['rr'])} | "
                      f"{_si(r.get('env_steps_per_s'))} | {_si(r.get('updates_per_s'))} | {_si(r.get('sampled_transitions_per_s'))} | "
@@ -1215,12 +1216,12 @@ def render_markdown(data: dict) -> str:
     # learner microbenchmark
     lr = [r for r in data["records"] if r.get("kind") == "learner"]
     if lr:
-        _table_head(L, "Learner alone (replay pre-filled)", [
+        ncols = _table_head(L, "Learner alone (replay pre-filled)", [
             "batch × N", "hidden layers", "updates/s", "sampled transitions/s", "compile s", "peak memory", "target"])
         for r in sorted(lr, key=lambda r: (r["batch"], r.get("compute_dtype", "float32") != "float32", bool(r.get("fold_bias")))):
             dt = _variant(r)
             if r.get("error") or r.get("skipped"):
-                L.append(_error_row([f"{r['batch']}×{r['seq_len']}", dt], r.get("error") or r.get("skipped"), 7))
+                L.append(_error_row([f"{r['batch']}×{r['seq_len']}", dt], r.get("error") or r.get("skipped"), ncols))
                 continue
             tgt = []
             if r["batch"] == 256:
@@ -1242,11 +1243,11 @@ def render_markdown(data: dict) -> str:
     # ablations: the speed choices, side by side in one process
     ab = [r for r in data["records"] if r.get("kind") == "ablation"]
     if ab:
-        _table_head(L, "Ablations (side by side, one process)", [
+        ncols = _table_head(L, "Ablations (side by side, one process)", [
             "what", "variant", "task", "envs", "RR (B×N, U)", "env steps/s", "updates/s", "compile s"])
         for r in ab:
             if r.get("error") or r.get("skipped"):
-                L.append(_error_row([r["what"], r["variant"], r["task"], r["envs"], ""], r.get("error") or r.get("skipped"), 8))
+                L.append(_error_row([r["what"], r["variant"], r["task"], r["envs"], ""], r.get("error") or r.get("skipped"), ncols))
                 continue
             if r["what"] == "gate":
                 L.append(f"| gate | {r['variant']} | {r['task']} | {r['envs']} | {_rrs(r['rr'])} ({r['batch']}×{r['seq_len']}, "
@@ -1264,12 +1265,12 @@ def render_markdown(data: dict) -> str:
     # time to solve
     sv = [r for r in data["records"] if r.get("kind") == "solve"]
     if sv:
-        _table_head(L, f"Time to solve {SOLVE_TASK} (eval success ≥ {SOLVE_THRESHOLD})", [
+        ncols = _table_head(L, f"Time to solve {SOLVE_TASK} (eval success ≥ {SOLVE_THRESHOLD})", [
             "method", "envs", "batch", "updates/iter", "RR", "solved", "wall s (compile incl.)", "env steps", "first eval s",
             "best success"])
         for r in sorted(sv, key=lambda r: r["method"]):
             if r.get("error"):
-                L.append(_error_row([r["method"], r.get("envs"), "", "", ""], f"error: {r['error'][:150]}", 10))
+                L.append(_error_row([r["method"], r.get("envs"), "", "", ""], f"error: {r['error'][:150]}", ncols))
                 continue
             batch = f"{r['batch']}×{r['seq_len']}" if r.get("batch") else f"{r.get('batch_transitions')} transitions"
             first = r.get("first_chunk_s") if r["method"] == "ours" else r.get("t_first_eval_s")
