@@ -33,12 +33,21 @@ SCRIPT = textwrap.dedent("""
     s1 = sl.init(jax.random.PRNGKey(0), hparams_from(cfg))
     for _ in range(2):
         s1, m1 = sl.step(s1)
-    # ... and on 4 devices (shard_map), through train() (devices=0: all of them), then restore_run
-    import sys
+    # ... and on 4 devices (shard_map), through train() (devices=0: all of them), then restore_run;
+    # JAX's compile log counts the programs it compiles (the chunk is jit(step))
+    import logging, sys
+    from jax.sharding import PartitionSpec
     from skill_mjx.parallel import unshard
     from skill_mjx.train import restore_run, train
+    compiled = []
+    class Log(logging.Handler):
+        def emit(self, record):
+            compiled.append(record.getMessage().split(" with ")[0])
+    logging.getLogger("jax._src.interpreters.pxla").addHandler(Log())
+    jax.config.update("jax_log_compiles", True)
     res = train(cfg.replace(devices=0, total_env_steps=192, eval_every=0, eval_episodes=1, eval_samples=1,
                             run_dir=sys.argv[1], run_name="dp"), verbose=False)
+    jax.config.update("jax_log_compiles", False)
     s4, m4 = res.state, res.history[-1]
     leaves = lambda s: [np.asarray(x) for x in jax.tree.leaves((s.params, s.target_q, s.opt_state, s.norm))]
     l1, l4 = leaves(s1), leaves(s4)
@@ -56,6 +65,8 @@ SCRIPT = textwrap.dedent("""
     print(json.dumps({
         "train_devices": rcfg.devices, "restored_same": same, "export_same": export_same,
         "export_devices": info["devices"], "chunks": len(res.history),
+        "chunk_compiles": compiled.count("Compiling jit(step)"),
+        "unsharded_leaves": sum(x.sharding.spec != PartitionSpec("shard") for x in jax.tree.leaves(s4)),
         "train_updates": m4["updates"], "evals": len(res.evals),
         "devices": len(jax.devices()),
         "placed_on": len(s4.params.q["params"]["MLP_0"]["Dense_0"]["kernel"].sharding.device_set),
@@ -87,6 +98,9 @@ def test_four_devices_match_one_device_with_the_same_total_batch(tmp_path):
     assert abs(r["critic"] - r["critic_1dev"]) < 1e-5
     # train(devices=0) used all 4, wrote the resolved count, and its checkpoint restores on one device
     assert r["train_devices"] == 4 and r["chunks"] == 2 and r["train_updates"] > 0 and r["evals"] == 1
+    # one compile of the chunk for both chunks: every state leaf comes back sharded over the shard
+    # axis as it went in (left to XLA, the zero-size ones came back replicated: a second compile)
+    assert r["chunk_compiles"] == 1 and r["unsharded_leaves"] == 0, r
     assert r["restored_same"]
     # ... and exports to skills that record the 4 devices and restore the same networks on one
     assert r["export_same"] and r["export_devices"] == 4

@@ -142,9 +142,12 @@ def make_sharded_train_step(config: Config, env, shards: int, devices=None, dona
         return state, jax.tree.map(lambda x: x[0], metrics)
 
     sharding = NamedSharding(mesh, spec)
-    # Over several processes the metrics are replicated on every device, so each process reads them.
+    # The state leaves as it came in, sharded over the shard axis: left to XLA, its zero-size leaves
+    # (an env's empty Data fields) come back replicated, and the second chunk would compile again
+    # for those input shardings. Over several processes the metrics are replicated on every device,
+    # so each process reads them; on one process XLA places them.
     spans_processes = len({d.process_index for d in devices}) > 1
-    outs = {"out_shardings": (sharding, NamedSharding(mesh, P()))} if spans_processes else {}
+    outs = {"out_shardings": (sharding, NamedSharding(mesh, P()) if spans_processes else None)}
     return ShardedLearner(
         config=config, shards=shards, devices=devices, learner=learner,
         init=jax.jit(init_all, out_shardings=sharding),
