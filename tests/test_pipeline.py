@@ -320,3 +320,27 @@ def test_sweep_time_limit_saves_every_point_where_it_stopped(tmp_path):
         for x, y in zip(_leaves((a.policy, a.embedding, a.norm)), _leaves((b.policy, b.embedding, b.norm))):
             np.testing.assert_array_equal(x, y)
         assert (run_dir / "points" / str(i) / "eval.jsonl").read_text().count("\n") == 1
+
+
+def test_progress_line_says_time_left_at_the_rate_since_the_compile_chunk():
+    """Time left = remaining steps at the wall-clock rate since the first report (hand values)."""
+    import io
+
+    from skill_mjx.metrics import Progress, duration
+
+    clock = iter([50.0, 60.0, 80.0, 95.0])
+    out = io.StringIO()
+    p = Progress(1000, ("a",), stream=out, clock=lambda: next(clock))
+    p.report(100, None, [1.0], [0.0])  # t = 50: the compile chunk
+    # the chunks' own rate (20/s) leaves out evaluations and checkpoints; the wall clock does not
+    p.report(200, 20.0, [1.0], [0.0])  # 100 steps in 10 s: 800 left -> 80 s
+    p.report(400, 20.0, [1.0], [0.5], "eval success 0.50")  # 300 steps in 30 s: 600 left -> 60 s
+    p.report(1000, 40.0, [1.0], [1.0])  # done: no time left shown
+    assert out.getvalue().splitlines() == [
+        "[ 10.0%] steps 100/1,000 | compiled, first chunk | return a=1.00 | success a=0.00",
+        "[ 20.0%] steps 200/1,000 | 20 env steps/s, ~80 s left | return a=1.00 | success a=0.00",
+        "[ 40.0%] steps 400/1,000 | 20 env steps/s, ~60 s left | return a=1.00 | success a=0.50 | eval success 0.50",
+        "[100.0%] steps 1,000/1,000 | 40 env steps/s | return a=1.00 | success a=1.00",
+    ]
+    assert [duration(s) for s in (0.4, 89.4, 150, 3000, 5400, 11_100)] == [
+        "~0 s", "~89 s", "~2 min", "~50 min", "~1 h 30 min", "~3 h 05 min"]

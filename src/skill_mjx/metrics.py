@@ -65,24 +65,43 @@ def read_jsonl(path: Path) -> list[dict[str, Any]]:
         return [json.loads(line) for line in f if line.strip()]
 
 
-class Progress:
-    """One line per report: steps, env steps/s, return and success per task."""
+def duration(seconds: float) -> str:
+    """A rough, readable span: "~40 s", "~12 min", "~3 h 05 min"."""
+    seconds = max(0.0, float(seconds))
+    if seconds < 90:
+        return f"~{seconds:.0f} s"
+    minutes = round(seconds / 60)
+    if minutes < 90:
+        return f"~{minutes} min"
+    return f"~{minutes // 60} h {minutes % 60:02d} min"
 
-    def __init__(self, total_steps: int, task_names: tuple[str, ...], stream=sys.stdout):
+
+class Progress:
+    """One line per report: steps, env steps/s, time left, return and success per task.
+
+    Time left is the remaining steps at the wall-clock rate since the first report (the
+    compile chunk, whose time is not counted), so evaluations and checkpoints are in it.
+    """
+
+    def __init__(self, total_steps: int, task_names: tuple[str, ...], stream=sys.stdout, clock=time.perf_counter):
         self.total = total_steps
         self.names = task_names
         self.stream = stream
-        self.start = time.perf_counter()
+        self.clock = clock
+        self._since = None  # (steps, time) of the first report
 
     def report(self, steps: int, sps: float | None, ret, succ, extra: str = "") -> None:
         """sps=None: the first chunk of a process, whose time is mostly compilation."""
+        now = self.clock()
         pct = 100.0 * steps / max(self.total, 1)
         fmt = lambda xs: " ".join(f"{n}={x:.2f}" if x is not None else f"{n}=-" for n, x in zip(self.names, xs))  # noqa: E731
-        line = (
-            f"[{pct:5.1f}%] steps {steps:,}/{self.total:,} | "
-            + ("compiled, first chunk | " if sps is None else f"{sps:,.0f} env steps/s | ")
-            + f"return {fmt(ret)} | success {fmt(succ)}"
-        )
+        rate = "compiled, first chunk" if sps is None else f"{sps:,.0f} env steps/s"
+        if sps is not None and self._since is not None and steps > self._since[0] and now > self._since[1] and steps < self.total:
+            left = (self.total - steps) * (now - self._since[1]) / (steps - self._since[0])
+            rate += f", {duration(left)} left"
+        if self._since is None:
+            self._since = (steps, now)
+        line = f"[{pct:5.1f}%] steps {steps:,}/{self.total:,} | {rate} | return {fmt(ret)} | success {fmt(succ)}"
         if extra:
             line += f" | {extra}"
         print(line, file=self.stream, flush=True)
