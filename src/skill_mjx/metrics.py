@@ -96,11 +96,11 @@ class Progress:
         pct = 100.0 * steps / max(self.total, 1)
         fmt = lambda xs: " ".join(f"{n}={x:.2f}" if x is not None else f"{n}=-" for n, x in zip(self.names, xs))  # noqa: E731
         rate = "compiled, first chunk" if sps is None else f"{sps:,.0f} env steps/s"
-        if sps is not None and self._since is not None and steps > self._since[0] and now > self._since[1] and steps < self.total:
-            left = (self.total - steps) * (now - self._since[1]) / (steps - self._since[0])
-            rate += f", {duration(left)} left"
         if self._since is None:
             self._since = (steps, now)
+        elif self._since[0] < steps < self.total and now > self._since[1]:
+            left = (self.total - steps) * (now - self._since[1]) / (steps - self._since[0])
+            rate += f", {duration(left)} left"
         line = f"[{pct:5.1f}%] steps {steps:,}/{self.total:,} | {rate} | return {fmt(ret)} | success {fmt(succ)}"
         if extra:
             line += f" | {extra}"

@@ -147,9 +147,9 @@ def make_sharded_train_step(config: Config, env, shards: int, devices=None, dona
     # for those input shardings. Over several processes the metrics are replicated on every device,
     # so each process reads them; on one process XLA places them.
     spans_processes = len({d.process_index for d in devices}) > 1
-    outs = {"out_shardings": (sharding, NamedSharding(mesh, P()) if spans_processes else None)}
+    metrics_sharding = NamedSharding(mesh, P()) if spans_processes else None
     return ShardedLearner(
         config=config, shards=shards, devices=devices, learner=learner,
         init=jax.jit(init_all, out_shardings=sharding),
-        step=jax.jit(step, donate_argnums=(0,) if donate else (), **outs),
+        step=jax.jit(step, donate_argnums=(0,) if donate else (), out_shardings=(sharding, metrics_sharding)),
     )
