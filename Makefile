@@ -30,6 +30,7 @@ help:
 	@echo "make sweep EXP=experiments/<sweep>.yaml"
 	@echo "make export RUN=<run or sweep dir> TO=<new dir>   (skills without replay, for CKPT=)"
 	@echo "make test            CPU test suite"
+	@echo "make test-profile    the suite from an empty compile cache, with each test's CPU-seconds"
 	@echo "make video TASK=...  render a rollout to runs/videos/<task>.gif"
 
 $(STAMP): pyproject.toml
@@ -45,6 +46,13 @@ install: $(STAMP)
 TEST_WORKERS ?= auto
 test: $(STAMP)
 	$(PY) -m pytest tests $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
+
+# The suite from an empty compile cache (as CI runs it), with the CPU-seconds of every test
+# (tests/cpuprof.py): per file and the largest tests, printed at the end.
+.PHONY: test-profile
+test-profile: $(STAMP)
+	cache=$$(mktemp -d) && JAX_COMPILATION_CACHE_DIR=$$cache PYTHONPATH=tests $(PY) -m pytest tests -p cpuprof \
+	  $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile); rc=$$?; rm -rf $$cache; exit $$rc
 
 pretrain: $(STAMP)
 	$(PY) -m skill_mjx pretrain --task $(TASK) $(if $(CONFIG),--config $(CONFIG)) $(if $(RESUME),--resume) $(if $(RUN),--run $(RUN)) $(DEVICES_ARG) $(ARGS)

@@ -1,10 +1,13 @@
 """Arm manipulation envs: props behave, observations are what they claim, every
 registered arm task runs finite through the learner-facing wrappers.
 
-CPU compiles of the arm are slow (~30-50 s per program on 2 cores), so each
-task's wrapped, vmapped reset/step is compiled once (module-scoped cache) and
-shared: the physics tests re-lay a pretraining batch's scene and step it with
-that same compiled step.
+CPU compiles of the arm step are the costliest of the suite, so each family's
+wrapped, vmapped step is compiled once (module-scoped cache) and shared: it is
+the step of an env that runs every mode of the family (task id = mode index;
+the registered tasks differ from it only in which modes their ids run, their
+episode length and their extras). Each registered task's ids, extras and reset
+scene are checked with the task's own reset (a small program), its modes with
+the shared step. The physics tests re-lay a batch's scene and step it with it.
 """
 
 from __future__ import annotations
@@ -26,42 +29,41 @@ N_ENVS = 2
 ARM_TASKS = sorted(arm.TASKS)
 
 
+def family_env(family: str) -> arm.ArmEnv:
+    """An env of the family that runs all of its modes (task id = mode index) with the longest
+    episodes and extras of its registered tasks: one compiled step for every task of the family."""
+    modes = arm_tasks.FAMILIES[family].modes
+    tasks = [t for t in arm.TASKS.values() if t.family == family]
+    return arm.ArmEnv(arm.ArmTask(f"{family}-all", family, modes, modes, episode_length=max(t.episode_length for t in tasks),
+                                  extras_size=max(t.extras_size for t in tasks)))
+
+
 class Compiled:
-    """A task's wrapped, vmapped env with reset and step compiled ahead of time.
+    """A family's all-modes env (`family_env`), wrapped and vmapped, with reset and step compiled
+    ahead of time.
 
     Programs are traced here, in the main thread and a fixed order (so their
     text, hence their persistent-cache keys, are the same every run), and
     compiled in a thread pool (XLA releases the GIL): on a machine with free
-    cores the six arm programs compile side by side while the first tests run.
+    cores the arm programs compile side by side while the first tests run.
     """
 
-    def __init__(self, name: str, pool: ThreadPoolExecutor):
-        self.env = envs.make(name)
+    def __init__(self, family: str, pool: ThreadPoolExecutor):
+        self.env = family_env(family)
         self.venv = envs.VmapEnv(envs.wrap(self.env), N_ENVS)
         key = jax.random.PRNGKey(0)
-        state_shape = jax.eval_shape(self.venv.reset, key)
+        tasks = jax.ShapeDtypeStruct((N_ENVS,), jnp.int32)
+        state_shape = jax.eval_shape(self.venv.reset, key, tasks)
         action = jax.ShapeDtypeStruct((N_ENVS, self.env.action_size), jnp.float32)
-        place = jax.vmap(self.env.family.place, in_axes=(None, 0, 0))
-        modes = jax.ShapeDtypeStruct((N_ENVS,), jnp.int32)
-        keys = jax.random.split(key, N_ENVS)
-        self._reset = pool.submit(jax.jit(self.venv.reset).lower(key).compile)
+        self._reset = pool.submit(jax.jit(self.venv.reset).lower(key, tasks).compile)
         self._step = pool.submit(jax.jit(self.venv.step).lower(state_shape, action).compile)
-        self._place = pool.submit(jax.jit(place).lower(self.env.data0, keys, modes).compile)
 
-    def reset(self, key):
-        return self._reset.result()(key)
+    def laid_out(self, seed: int, tasks):
+        """A reset batch whose envs run the given task ids (= the family's modes)."""
+        return self._reset.result()(jax.random.PRNGKey(seed), jnp.asarray(tasks, jnp.int32))
 
     def step(self, state, action):
         return self._step.result()(state, action)
-
-    def laid_out(self, seed: int, tasks: list[int]):
-        """A reset batch whose envs run the given task ids (scene re-laid accordingly)."""
-        state = self.reset(jax.random.PRNGKey(seed))
-        task = jnp.asarray(tasks, jnp.int32)
-        modes = self.env.task_mode[task]
-        keys = jax.random.split(jax.random.PRNGKey(seed + 1), N_ENVS)
-        data = self._place.result()(self.env.data0, keys, modes)
-        return state.replace(pipeline_state=data, info={**state.info, "task": task})
 
     def run(self, state, steps: int, action=None):
         action = jnp.zeros((N_ENVS, 9)) if action is None else action
@@ -72,10 +74,9 @@ class Compiled:
 
 @pytest.fixture(scope="module")
 def compiled():
-    """task name -> Compiled, for every arm task (pretraining programs queued first)."""
+    """family name -> Compiled, for every arm family."""
     pool = ThreadPoolExecutor(max_workers=max(2, min(4, os.cpu_count() or 2)))
-    order = sorted(ARM_TASKS, key=lambda n: (not n.endswith("-pretrain"), n))
-    cache = {name: Compiled(name, pool) for name in order}
+    cache = {family: Compiled(family, pool) for family in arm.FAMILY_NAMES}
     yield cache.__getitem__
     pool.shutdown(wait=True)
 
@@ -90,7 +91,7 @@ def _np(x):
 
 
 def test_spring_pulls_block_back_to_anchor(compiled):
-    c = compiled("springwall-pretrain")
+    c = compiled("springwall")
     state = c.laid_out(0, [0, 1])  # env 0: spring; env 1: wall (no spring), its wall parked
     d = state.pipeline_state
     qpos, mocap = _np(d.qpos).copy(), _np(d.mocap_pos).copy()
@@ -106,7 +107,7 @@ def test_spring_pulls_block_back_to_anchor(compiled):
 
 
 def test_wall_stops_pushed_block(compiled):
-    c = compiled("springwall-pretrain")
+    c = compiled("springwall")
     state = c.laid_out(2, [1, 1])  # both: wall task; env 1's wall parked
     d = state.pipeline_state
     mocap = _np(d.mocap_pos).copy()
@@ -125,7 +126,7 @@ def test_wall_stops_pushed_block(compiled):
 
 
 def test_rail_holds_block_vertical_then_releases(compiled):
-    c = compiled("railpush-pretrain")
+    c = compiled("railpush")
     fam = c.env.family
     state = c.laid_out(3, [0, 1])  # env 0: raillift (on the rail); env 1: tablepush (no rail)
     d = state.pipeline_state
@@ -150,13 +151,12 @@ def test_rail_holds_block_vertical_then_releases(compiled):
     assert not bool(state.pipeline_state.eq_active[0, 0]), "rail never released the block"
     assert q[0, 11] > release
     assert np.abs(q[0, 9:11] - xy0[0]).max() > 0.01, "released block did not move sideways"
-    assert float(state.info["extras"][0].sum()) == 0.0  # pretraining tasks have no extras
     assert np.abs(q[1, 9:11] - xy0[1]).max() > 0.01, "without the rail the block should slide"
 
 
 def test_observation_matches_data(compiled):
-    c = compiled("lwall-pretrain")
-    state = c.reset(jax.random.PRNGKey(4))
+    c = compiled("lwall")
+    state = c.laid_out(4, [0, 1])  # push and lift
     key = jax.random.PRNGKey(5)
     for states_checked in range(2):
         d = state.pipeline_state
@@ -182,27 +182,34 @@ def test_observation_matches_data(compiled):
 
 @pytest.mark.parametrize("name", ARM_TASKS)
 def test_registered_arm_task_runs_finite(compiled, name):
-    c = compiled(name)
-    env = c.env
+    env = envs.make(name)
     assert env.name == name and env.family_name in name and name not in envs.FAMILIES
     assert (env.obs_size, env.action_size, env.num_tasks) == (34, 9, len(env.task_names))
     assert env.num_tasks == (2 if name.endswith("-pretrain") else 1)
     assert not set(env.task_names) & set(envs.FAMILIES)
-    state = c.reset(jax.random.PRNGKey(6))
+    # the task's own reset (a small program): its ids, extras and a reset scene
+    state = jax.jit(envs.VmapEnv(envs.wrap(env), N_ENVS).reset)(jax.random.PRNGKey(6))
     assert state.obs.shape == (N_ENVS, 34)
     assert state.info["task"].dtype == jnp.int32
     assert state.info["extras"].shape == (N_ENVS, env.extras_size)
+    assert env.extras_size == (1 if name == "railpush-transfer" else 0)  # only the transfer's rail flag
     # success is false at reset: evaluated on the reset scene, and reported as such
     modes = env.task_mode[state.info["task"]]
     zero = jnp.zeros(N_ENVS)
     _, m0 = jax.vmap(env.family.evaluate)(state.pipeline_state, state.obs, modes, zero)
     assert not np.any(_np(m0["success"])) and not np.any(_np(state.metrics["success"]))
+    # the task's modes run through the family's wrapped step, an episode of random actions (short of
+    # the auto-reset, which draws any of the family's modes)
+    c = compiled(env.family_name)
+    assert [c.env.family.modes[m] for m in np.asarray(env.task_mode)] == list(arm.TASKS[name].modes)
+    state = c.laid_out(6, modes)
     key = jax.random.PRNGKey(7)
     bad = 0.0
-    for _ in range(200):
+    for _ in range(env.episode_length - 1):
         key, k = jax.random.split(key)
         state = c.step(state, jax.random.uniform(k, (N_ENVS, env.action_size), minval=-1, maxval=1))
         bad += float(state.metrics["nonfinite"].sum())
+        assert np.all(np.isin(_np(state.info["task"]), np.asarray(env.task_mode)))  # still this task's modes
     assert bad == 0.0
     assert state.obs.shape == (N_ENVS, 34) and np.all(np.isfinite(_np(state.obs)))
     assert np.all(np.isfinite(_np(state.reward)))

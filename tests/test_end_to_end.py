@@ -11,7 +11,7 @@ from skill_mjx.train import train
 
 
 def test_pointmass_4goal_learns_well_above_random():
-    cfg = load(EXPERIMENTS / "pointmass-4goal.yaml", ["total_env_steps=44000", "eval_every=8000", "seed=1"])
+    cfg = load(EXPERIMENTS / "pointmass-4goal.yaml", ["total_env_steps=32000", "eval_every=8000", "seed=1"])
     result = train(cfg, write=False, verbose=False)
     env = envs.make(cfg.task)
     random = evaluate_random(env, env.episode_length, jax.random.PRNGKey(0), episodes_per_task=256)

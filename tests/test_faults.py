@@ -9,7 +9,6 @@ Set SKILL_MJX_FAULT_SEED to replay the random kill moments of a failed run.
 from __future__ import annotations
 
 import ast
-import contextlib
 import errno
 import io
 import json
@@ -34,6 +33,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import soak
+from helpers import in_process_cli
 from skill_mjx import checkpoint, cli, config, envs, learner as learner_mod
 from skill_mjx.config import Config, ConfigError
 from skill_mjx.envs import VmapEnv
@@ -50,14 +50,6 @@ def one_line(text: str) -> str:
     lines = [line for line in text.splitlines() if line.strip()]
     assert len(lines) == 1, f"expected one line, got {len(lines)}:\n{text}"
     return lines[0]
-
-
-def in_process_cli(*argv: str) -> tuple[int, str, str]:
-    """`cli.main(argv)` with stdout/stderr captured; an exception escaping main fails the test."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = cli.main(list(argv))
-    return rc, out.getvalue(), err.getvalue()
 
 
 class Background:
@@ -625,18 +617,19 @@ def test_fuzz_cli_invalid_input_in_process(argv):
 
 
 @settings(FUZZ, max_examples=1)
-@given(argvs=st.lists(invalid_argv().filter(_is_invalid), min_size=3, max_size=3))
-def test_fuzz_cli_invalid_input_end_to_end(argvs, tmp_path_factory):
-    """A handful of real processes, run side by side: exit status 2, exactly one stderr line, no run folder.
-    Besides the generated ones: a YAML file with a python tag, and a user scene folder whose scene
-    includes a file outside it (SKILL_MJX_ENVS_XML)."""
+@given(argv=invalid_argv().filter(_is_invalid))
+def test_fuzz_cli_invalid_input_end_to_end(argv, tmp_path_factory):
+    """Three real processes, run side by side: exit status 2, exactly one stderr line, no run folder.
+    A generated command line (the in-process fuzz above runs 150), a YAML file with a python tag,
+    and a user scene folder whose scene includes a file outside it (SKILL_MJX_ENVS_XML)."""
     tmp = tmp_path_factory.mktemp("e2e")
     (tmp / "evil.yaml").write_text(f"seed: !!python/object/apply:os.system ['touch {tmp / 'pwned'}']\n")
     scenes = tmp / "scenes"
     scenes.mkdir()
     (tmp / "secret.xml").write_text("<mujoco/>")
     (scenes / "pointmass.xml").write_text('<mujoco><include file="../secret.xml"/></mujoco>')
-    cases = [(argv, {}, None) for argv in argvs] + [
+    cases = [
+        (argv, {}, None),
         (["pretrain", "--task", "pointmass-leftright", "--config", str(tmp / "evil.yaml")], {}, "could not determine a constructor"),
         (["pretrain", "--task", "pointmass-leftright"], {"SKILL_MJX_ENVS_XML": str(scenes)}, "points outside"),
     ]

@@ -40,32 +40,21 @@ def test_same_seed_same_result_different_seed_differs(learner):
     assert not all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(c)))
 
 
-def test_sweep_over_traced_hparams_is_one_program(learner):
-    """jit(vmap(step)) over α, learning rates and seeds: one compile, per-point results."""
-    base = hparams_from(learner.config)
-    hps = jax.tree.map(lambda x: jnp.stack([x, x]), base)
-    hps = hps.replace(alpha3=jnp.array([0.0, 1.0]), lr_q=jnp.array([1e-4, 1e-3]))
-    keys = jax.random.split(jax.random.PRNGKey(0), 2)
-    states = jax.jit(jax.vmap(learner.init))(keys, hps)
-    sweep_step = jax.jit(jax.vmap(learner.step))
-    states, m = sweep_step(states)
-    states, m = sweep_step(states)
-    assert m["loss/critic"].shape == (2,)
-    np.testing.assert_array_equal(states.opt_state.count, states.updates)  # one Adam step per update, per point
-    assert sweep_step._cache_size() == 1
-    p0, p1 = (jax.tree.map(lambda x, i=i: x[i], states.params.policy) for i in range(2))
-    assert not all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(p0), jax.tree.leaves(p1)))
-
-
-def test_embedding_rate_scales_only_the_embedding_step():
-    """lr_embedding: 0 and lr_policy give the same update; 3x lr_policy moves p(z|t) exactly 3x as far
-    on the first update (Adam's first step is linear in its rate) and leaves the policy's step alone."""
-    cfg = Config(**{**TINY, "learning_starts": 4 * TINY["chunk_iters"], "lr_policy": 1e-3})  # one update
+def test_sweep_over_traced_hparams_is_one_program():
+    """jit(vmap(step)) over α, learning rates and seeds: one compile, per-point results. Points 0-2
+    differ only in lr_embedding: 0 and lr_policy give the same update; 3x lr_policy moves p(z|t)
+    exactly 3x as far on the first update (Adam's first step is linear in its rate) and leaves the
+    policy's step alone. Point 3 has its own α3, Q rate and seed."""
+    cfg = Config(**{**TINY, "learning_starts": 4 * TINY["chunk_iters"], "lr_policy": 1e-3})  # chunk 1: one update
     learner = make_train_step(cfg, envs.make(cfg.task), donate=False)
-    hps = jax.tree.map(lambda x: jnp.stack([x] * 3), hparams_from(cfg)).replace(lr_embedding=jnp.array([0.0, 1e-3, 3e-3]))
-    before = jax.jit(jax.vmap(learner.init))(jnp.stack([jax.random.PRNGKey(0)] * 3), hps)
-    after, _ = jax.jit(jax.vmap(learner.step))(before)
-    np.testing.assert_array_equal(after.updates, [1, 1, 1])
+    hps = jax.tree.map(lambda x: jnp.stack([x] * 4), hparams_from(cfg))
+    hps = hps.replace(lr_embedding=jnp.array([0.0, 1e-3, 3e-3, 0.0]), alpha3=hps.alpha3.at[3].set(1.0),
+                      lr_q=hps.lr_q.at[3].set(1e-3))
+    keys = jnp.stack([jax.random.PRNGKey(0)] * 3 + [jax.random.PRNGKey(1)])
+    before = jax.jit(jax.vmap(learner.init))(keys, hps)
+    sweep_step = jax.jit(jax.vmap(learner.step))
+    after, m = sweep_step(before)
+    np.testing.assert_array_equal(after.updates, [1, 1, 1, 1])
     step = lambda f: [a - b for a, b in zip(jax.tree.leaves(f(after.params)), jax.tree.leaves(f(before.params)))]  # noqa: E731
     for d in step(lambda p: p.embedding):
         assert np.abs(d[0]).max() > 1e-4
@@ -73,6 +62,12 @@ def test_embedding_rate_scales_only_the_embedding_step():
         np.testing.assert_allclose(d[2], 3 * d[0], rtol=1e-4, atol=1e-7)
     for d in step(lambda p: p.policy):
         np.testing.assert_array_equal(d[2], d[0])
+    states, m = sweep_step(after)
+    assert m["loss/critic"].shape == (4,)
+    np.testing.assert_array_equal(states.opt_state.count, states.updates)  # one Adam step per update, per point
+    assert sweep_step._cache_size() == 1
+    p0, p3 = (jax.tree.map(lambda x, i=i: x[i], states.params.policy) for i in (0, 3))
+    assert not all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(p0), jax.tree.leaves(p3)))
 
 
 def test_nonfinite_loss_skips_update_and_is_counted(learner):

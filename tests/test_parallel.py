@@ -1,41 +1,58 @@
-"""Data parallel over devices (skill_mjx.parallel): 4 shards on 1 device == 4 shards on 4 devices.
+"""Data parallel over devices and processes (skill_mjx.parallel, skill_mjx.distributed): 4 shards on
+1 device == 4 shards on 4 devices == 4 shards on 2 processes of 2 devices.
 
-The comparison runs in a subprocess with XLA_FLAGS=--xla_force_host_platform_device_count=4 (the
-flag must be set before JAX starts): both runs there, shards on one device by vmap, on four by
-shard_map over a ("shard",) mesh.
+The one-device reference and the 4-device run are in one subprocess with
+XLA_FLAGS=--xla_force_host_platform_device_count=4 (the flag must be set before JAX starts): shards
+on one device by vmap, on four by shard_map over a ("shard",) mesh. It saves the reference, which
+the two-process run (two `python -m skill_mjx pretrain` processes, SKILL_MJX_COORDINATOR /
+NUM_PROCESSES / PROCESS_ID on 127.0.0.1, each with 2 forced host devices: 4 global devices, CPU
+collectives over gloo) is compared with too: process 0's checkpoint (every shard, gathered from
+both processes) must equal it to float tolerance, and process 0 alone writes.
 """
 
 import json
 import os
+import socket
 import subprocess
 import sys
 import textwrap
 
+import jax
+import numpy as np
 import pytest
 
-from skill_mjx.config import Config, ConfigError
-from skill_mjx.parallel import shard_config
+from skill_mjx import checkpoint, envs
+from skill_mjx.config import Config, ConfigError, from_dict, parse_overrides
+from skill_mjx.learner import hparams_from
+from skill_mjx.parallel import make_sharded_train_step, shard_config
+from skill_mjx.train import read_run_config
+
+TINY = ["task=pointmass-leftright", "num_envs=8", "batch_size=8", "seq_len=4", "history=2", "chunk_iters=12",
+        "learning_starts=16", "replay_capacity=800", "policy_hidden=[16,16]", "q_hidden=[16,16]",
+        "inference_hidden=[16,16]", "episode_length=10"]
+RUN = ["devices=0", "total_env_steps=192", "eval_every=0", "eval_episodes=1", "eval_samples=1"]  # 2 chunks
 
 SCRIPT = textwrap.dedent("""
-    import json
+    import json, sys
     import jax, numpy as np
     from skill_mjx import envs
     from skill_mjx.config import Config, from_dict, parse_overrides
     from skill_mjx.learner import hparams_from
     from skill_mjx.parallel import make_sharded_train_step
-    tiny = ["num_envs=8", "batch_size=8", "seq_len=4", "history=2", "chunk_iters=12", "learning_starts=16",
-            "replay_capacity=800", "policy_hidden=[16,16]", "q_hidden=[16,16]", "inference_hidden=[16,16]",
-            "episode_length=10"]
-    cfg = from_dict(parse_overrides(tiny), Config(task="pointmass-leftright"))
+    cfg = from_dict(parse_overrides(json.loads(sys.argv[2])), Config())
     env = envs.make(cfg.task)
-    # 4 shards on one device (vmap) ...
+    # 4 shards on one device (vmap): the reference, saved for the two-process test ...
     sl = make_sharded_train_step(cfg, env, shards=4, devices=jax.devices()[:1], donate=False)
-    s1 = sl.init(jax.random.PRNGKey(0), hparams_from(cfg))
+    s1 = sl.init(jax.random.PRNGKey(cfg.seed), hparams_from(cfg))
+    ms1 = []
     for _ in range(2):
         s1, m1 = sl.step(s1)
+        ms1.append({"loss/critic": float(m1["loss/critic"]), "episodes": np.asarray(m1["episodes"]).tolist()})
+    np.savez(sys.argv[1] + "/reference.npz", *jax.device_get(jax.tree.leaves(s1)))
+    json.dump(ms1, open(sys.argv[1] + "/reference.json", "w"))
     # ... and on 4 devices (shard_map), through train() (devices=0: all of them), then restore_run;
     # JAX's compile log counts the programs it compiles (the chunk is jit(step))
-    import logging, sys
+    import logging
     from jax.sharding import PartitionSpec
     from skill_mjx.parallel import unshard
     from skill_mjx.train import restore_run, train
@@ -45,8 +62,8 @@ SCRIPT = textwrap.dedent("""
             compiled.append(record.getMessage().split(" with ")[0])
     logging.getLogger("jax._src.interpreters.pxla").addHandler(Log())
     jax.config.update("jax_log_compiles", True)
-    res = train(cfg.replace(devices=0, total_env_steps=192, eval_every=0, eval_episodes=1, eval_samples=1,
-                            run_dir=sys.argv[1], run_name="dp"), verbose=False)
+    res = train(from_dict(parse_overrides(json.loads(sys.argv[3])), cfg).replace(run_dir=sys.argv[1], run_name="dp"),
+                verbose=False)
     jax.config.update("jax_log_compiles", False)
     s4, m4 = res.state, res.history[-1]
     leaves = lambda s: [np.asarray(x) for x in jax.tree.leaves((s.params, s.target_q, s.opt_state, s.norm))]
@@ -81,12 +98,19 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
-def test_four_devices_match_one_device_with_the_same_total_batch(tmp_path):
+@pytest.fixture(scope="module")
+def one_process(tmp_path_factory):
+    """SCRIPT's figures, and the folder that holds its one-device reference (reference.npz/json)."""
+    out = tmp_path_factory.mktemp("one-process")
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
-    res = subprocess.run([sys.executable, "-c", SCRIPT, str(tmp_path)], capture_output=True, text=True, env=env,
-                         timeout=900)
+    res = subprocess.run([sys.executable, "-c", SCRIPT, str(out), json.dumps(TINY), json.dumps(RUN)], capture_output=True,
+                         text=True, env=env, timeout=900)
     assert res.returncode == 0, res.stderr[-3000:]
-    r = json.loads(res.stdout.strip().splitlines()[-1])
+    return json.loads(res.stdout.strip().splitlines()[-1]), out
+
+
+def test_four_devices_match_one_device_with_the_same_total_batch(one_process):
+    r, _ = one_process
     assert r["devices"] == 4 and r["placed_on"] == 4  # the 4-device run really is spread over 4 devices
     assert min(r["updates"]) > 0 and len(set(r["updates"])) == 1  # it learned, every shard the same count
     assert r["max_shard_spread"] == 0.0  # params, targets, optimizer, obs statistics identical on all shards
@@ -112,3 +136,59 @@ def test_shard_config_divides_and_names_what_does_not():
     assert (s.num_envs, s.batch_size, s.replay_capacity, s.learning_starts) == (4, 8, 1000, 250)
     with pytest.raises(ConfigError, match="batch_size=32 is not divisible by the 3 shards"):
         shard_config(cfg.replace(num_envs=12), 3)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_processes_match_one_process(tmp_path, one_process):
+    _, ref = one_process
+    runs, port = tmp_path / "runs", _free_port()
+    env = dict(os.environ, JAX_PLATFORMS="cpu", SKILL_MJX_COORDINATOR=f"127.0.0.1:{port}", SKILL_MJX_NUM_PROCESSES="2",
+               XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    tiny = tmp_path / "tiny.yaml"  # the whole config (not experiments/pointmass-leftright.yaml)
+    tiny.write_text("".join(line.replace("=", ": ", 1) + "\n" for line in TINY))
+    cmd = [sys.executable, "-m", "skill_mjx", "pretrain", "--config", str(tiny), *RUN, f"run_dir={runs}", "run_name=mh"]
+    logs = [(open(tmp_path / f"out{i}", "w"), open(tmp_path / f"err{i}", "w")) for i in range(2)]
+    procs = [subprocess.Popen(cmd, env=dict(env, SKILL_MJX_PROCESS_ID=str(i)), stdout=out, stderr=err)
+             for i, (out, err) in enumerate(logs)]
+    try:
+        codes = [p.wait(timeout=600) for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+        for f in (f for pair in logs for f in pair):
+            f.close()
+    out = [(tmp_path / f"out{i}").read_text() for i in range(2)]
+    assert codes == [0, 0], [(tmp_path / f"err{i}").read_text()[-3000:] for i in range(2)]
+    # process 0 alone wrote: one run folder, one "run folder" line
+    assert [p.name for p in runs.iterdir()] == ["mh"]
+    assert f"run folder: {runs / 'mh'}" in out[0] and "run folder" not in out[1]
+    run = runs / "mh"
+    cfg = from_dict(parse_overrides(TINY))
+    rcfg = read_run_config(run)
+    assert rcfg == from_dict(parse_overrides(RUN), cfg).replace(devices=4, run_dir=str(runs), run_name="mh")
+    assert rcfg.devices == 4  # devices=0: all 4 devices of both processes
+    # the checkpoint holds every shard (replays, envs, networks) of both processes, as one process has them
+    sl = make_sharded_train_step(cfg, envs.make(cfg.task), shards=4, devices=jax.devices()[:1], donate=False)
+    target = jax.eval_shape(sl.init, jax.random.PRNGKey(cfg.seed), hparams_from(cfg))
+    restored, meta = checkpoint.restore(run, target, rcfg)
+    assert meta["step"] == 192 and meta["extra"] == {"chunk": 2, "evals": 1}
+    with np.load(ref / "reference.npz") as z:
+        state = jax.tree.unflatten(jax.tree.structure(target), [z[f"arr_{i}"] for i in range(len(z.files))])
+    # float tolerance, relative to 1 + |value| (Adam's second moments are ~1e3): the all-reduce over
+    # processes sums in another order
+    diffs = [float((np.abs(a - b) / (1 + np.abs(b))).max()) if np.size(a) else 0.0
+             for a, b in zip(map(np.float64, jax.tree.leaves(restored)), map(np.float64, jax.tree.leaves(state)))]
+    assert max(diffs) < 1e-5, max(diffs)
+    assert np.asarray(state.updates).min() > 0
+    records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert len(records) == 2 and len((run / "eval.jsonl").read_text().splitlines()) == 1
+    assert records[-1]["updates"] == int(np.asarray(state.updates)[0])
+    for r, m in zip(records, json.loads((ref / "reference.json").read_text())):
+        assert abs(r["loss/critic"] - m["loss/critic"]) < 1e-5
+        assert r["episodes"] == m["episodes"]

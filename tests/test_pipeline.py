@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
+from helpers import cli_here
 from skill_mjx import checkpoint
 from skill_mjx.config import Config
 from skill_mjx.learner import hparams_from
@@ -82,7 +83,7 @@ def test_resume_in_new_process_is_bit_identical(tmp_path, pretrained):
 
 
 def test_resume_refuses_to_change_the_architecture(pretrained):
-    res = cli("pretrain", "--resume", "--run", str(pretrained), "embedding=bernoulli")
+    res = cli_here("pretrain", "--resume", "--run", str(pretrained), "embedding=bernoulli")
     assert res.returncode == 2
     assert res.stderr.strip().splitlines() == ["error: cannot change embedding when resuming; only checkpoint_every, checkpoint_keep, time_limit_s, total_env_steps"]
 
@@ -107,7 +108,7 @@ def test_transfer_keeps_frozen_policy_bit_identical(tmp_path, pretrained):
 def test_transfer_cli_scratch_and_method_checks(tmp_path, pretrained):
     """The CLI's transfer path (scratch: no checkpoint) and its method checks; `ours` through
     run_transfer is test_transfer_keeps_frozen_policy_bit_identical, the same code below the CLI."""
-    res = cli("transfer", "--task", "pointmass", "--method", "taskid", "--ckpt", str(pretrained))
+    res = cli_here("transfer", "--task", "pointmass", "--method", "taskid", "--ckpt", str(pretrained))
     assert res.returncode == 2 and "needs skills pretrained with embedding=taskid" in res.stderr
     res = cli("transfer", "--task", "pointmass", "--method", "scratch", *TINY, "total_env_steps=500",
               f"run_dir={tmp_path}", "run_name=s")
@@ -143,7 +144,8 @@ def test_sweep_one_point_per_axis(tmp_path):
     (["pretrain", "--task", "pointmass", "-:"], "unrecognized arguments: -:"),  # argparse's errors: one line too
 ])
 def test_bad_input_is_one_line_and_writes_nothing(tmp_path, args, message):
-    res = cli(*args, *([f"run_dir={tmp_path}"] if args[0] == "pretrain" else []))
+    run = cli if "pointmas" in args else cli_here  # one through `python -m skill_mjx`, the rest in this process
+    res = run(*args, *([f"run_dir={tmp_path}"] if args[0] == "pretrain" else []))
     assert res.returncode == 2, res.stdout + res.stderr
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], res.stderr
@@ -205,11 +207,11 @@ def test_transfer_sweep_points_equal_single_transfers(tmp_path, pretrained):
         assert info == {"family": "pointmass", "method": "ours", "ckpt": str(ckpt), "z_period": 10}
 
     tiny = [*TINY, "total_env_steps=200", "z_period=10", "history=0", f"run_dir={tmp_path}"]
-    res = cli("transfer", "--task", "pointmass", "--method", "ours", "--ckpt", str(tmp_path / "nope"), *tiny)
+    res = cli_here("transfer", "--task", "pointmass", "--method", "ours", "--ckpt", str(tmp_path / "nope"), *tiny)
     assert res.returncode == 2 and "pretraining run folder not found" in res.stderr
-    res = cli("transfer", "--task", "pointmass", "--method", "ours", "--ckpt", str(run_dir), "--points", "5", *tiny)
+    res = cli_here("transfer", "--task", "pointmass", "--method", "ours", "--ckpt", str(run_dir), "--points", "5", *tiny)
     assert res.returncode == 2 and "--points [5] not in sweep" in res.stderr
-    res = cli("transfer", "--task", "pointmass", "--method", "scratch", "--ckpt", f"{pretrained},{pre2}", *tiny)
+    res = cli_here("transfer", "--task", "pointmass", "--method", "scratch", "--ckpt", f"{pretrained},{pre2}", *tiny)
     assert res.returncode == 2 and "give seeds, not checkpoints" in res.stderr
 
 
@@ -279,7 +281,7 @@ def test_skills_export_refuses_bad_input_and_leaves_nothing(tmp_path, pretrained
     (dest / export.SKILLS_FILE).write_text("{not json")
     with pytest.raises(ConfigError, match="skills.json is unreadable"):
         load_skills(dest)
-    res = cli("export", "--run", str(tmp_path / "nope"), "--to", str(tmp_path / "x"))
+    res = cli_here("export", "--run", str(tmp_path / "nope"), "--to", str(tmp_path / "x"))
     assert res.returncode == 2 and res.stderr.strip().splitlines() == [f"error: run folder {tmp_path / 'nope'} does not exist"]
 
 

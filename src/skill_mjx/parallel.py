@@ -18,7 +18,7 @@ host devices and compares them.
 Over several processes (`jax.distributed`, skill_mjx.distributed) the mesh
 spans every process's devices and each process runs the shards of its own
 devices; `local`, `unshard` and `gather` read such arrays on the host
-(tests/test_multihost.py: 2 processes of 2 devices against 4 shards on 1).
+(tests/test_parallel.py: 2 processes of 2 devices against 4 shards on 1).
 
     sharded = make_sharded_train_step(config, env, shards=4, devices=jax.devices())
     state = sharded.init(jax.random.PRNGKey(0), hparams_from(config))
