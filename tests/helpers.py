@@ -18,8 +18,8 @@ def in_process_cli(*argv: str) -> tuple[int, str, str]:
 
 
 def cli_here(*argv: str) -> subprocess.CompletedProcess:
-    """`in_process_cli` as a CompletedProcess: the CLI without a new process (~3 CPU-s of imports
-    saved a call), for commands that stop on bad input; `python -m skill_mjx` itself is run by
-    the tests that train through it."""
+    """`in_process_cli` as a CompletedProcess: the CLI without a new process (no imports paid per
+    call), for commands that stop on bad input; `python -m skill_mjx` itself is run by the tests
+    that train through it and by one bad-input case."""
     rc, out, err = in_process_cli(*argv)
     return subprocess.CompletedProcess(list(argv), rc, out, err)
