@@ -44,15 +44,16 @@ install: $(STAMP)
 # One pytest worker per core (pytest-xdist); a test file stays on one worker, so its
 # module fixtures (compiled arm envs, tiny pretrained runs) are built once. TEST_WORKERS=0: serial.
 TEST_WORKERS ?= auto
+XDIST = $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
 test: $(STAMP)
-	$(PY) -m pytest tests $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
+	$(PY) -m pytest tests $(XDIST)
 
 # The suite from an empty compile cache (as CI runs it), with the CPU-seconds of every test
 # (tests/cpuprof.py): per file and the largest tests, printed at the end.
 .PHONY: test-profile
 test-profile: $(STAMP)
-	cache=$$(mktemp -d) && JAX_COMPILATION_CACHE_DIR=$$cache PYTHONPATH=tests $(PY) -m pytest tests -p cpuprof \
-	  $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile); rc=$$?; rm -rf $$cache; exit $$rc
+	cache=$$(mktemp -d) && JAX_COMPILATION_CACHE_DIR=$$cache PYTHONPATH=tests $(PY) -m pytest tests -p cpuprof $(XDIST); \
+	  rc=$$?; rm -rf $$cache; exit $$rc
 
 pretrain: $(STAMP)
 	$(PY) -m skill_mjx pretrain --task $(TASK) $(if $(CONFIG),--config $(CONFIG)) $(if $(RESUME),--resume) $(if $(RUN),--run $(RUN)) $(DEVICES_ARG) $(ARGS)

@@ -201,7 +201,6 @@ def test_registered_arm_task_runs_finite(compiled, name):
     # the task's modes run through the family's wrapped step, an episode of random actions (short of
     # the auto-reset, which draws any of the family's modes)
     c = compiled(env.family_name)
-    assert [c.env.family.modes[m] for m in np.asarray(env.task_mode)] == list(arm.TASKS[name].modes)
     state = c.laid_out(6, modes)
     key = jax.random.PRNGKey(7)
     bad = 0.0

@@ -53,7 +53,7 @@ def test_sweep_over_traced_hparams_is_one_program():
     keys = jnp.stack([jax.random.PRNGKey(0)] * 3 + [jax.random.PRNGKey(1)])
     before = jax.jit(jax.vmap(learner.init))(keys, hps)
     sweep_step = jax.jit(jax.vmap(learner.step))
-    after, m = sweep_step(before)
+    after, _ = sweep_step(before)
     np.testing.assert_array_equal(after.updates, [1, 1, 1, 1])
     step = lambda f: [a - b for a, b in zip(jax.tree.leaves(f(after.params)), jax.tree.leaves(f(before.params)))]  # noqa: E731
     for d in step(lambda p: p.embedding):

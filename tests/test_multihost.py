@@ -9,12 +9,8 @@ import pytest
 
 from skill_mjx import distributed, envs
 from skill_mjx.cli import start_processes
-from skill_mjx.config import ConfigError, from_dict, parse_overrides
+from skill_mjx.config import Config, ConfigError
 from skill_mjx.train import build_learner
-
-TINY = ["task=pointmass-leftright", "num_envs=8", "batch_size=8", "seq_len=2", "history=1", "chunk_iters=12",
-        "learning_starts=16", "replay_capacity=800", "policy_hidden=[8]", "q_hidden=[8]", "inference_hidden=[8]",
-        "episode_length=10"]
 
 
 def test_environment_asks_for_several_processes_only_when_told():
@@ -51,7 +47,7 @@ def test_a_run_over_several_processes_uses_all_their_devices(monkeypatch):
     one = jax.local_devices()[0]
     monkeypatch.setattr(jax, "process_count", lambda: 2)
     monkeypatch.setattr(jax, "devices", lambda: [one] * 4)  # as 2 processes of 2 devices see them
-    cfg = from_dict(parse_overrides(TINY))
+    cfg = Config(task="pointmass-leftright")  # refused before any shape matters
     for devices in (1, 2):
         with pytest.raises(ConfigError, match=rf"devices={devices} in a run of 2 processes; use devices: 0 "
                                               r"\(DEVICES=all: the 4 devices of all processes\)"):

@@ -144,7 +144,8 @@ def test_sweep_one_point_per_axis(tmp_path):
     (["pretrain", "--task", "pointmass", "-:"], "unrecognized arguments: -:"),  # argparse's errors: one line too
 ])
 def test_bad_input_is_one_line_and_writes_nothing(tmp_path, args, message):
-    run = cli if "pointmas" in args else cli_here  # one through `python -m skill_mjx`, the rest in this process
+    # the unknown task through `python -m skill_mjx`, the others through cli.main in this process
+    run = cli if args == ["pretrain", "--task", "pointmas"] else cli_here
     res = run(*args, *([f"run_dir={tmp_path}"] if args[0] == "pretrain" else []))
     assert res.returncode == 2, res.stdout + res.stderr
     lines = res.stderr.strip().splitlines()
