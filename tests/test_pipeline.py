@@ -133,19 +133,22 @@ def test_sweep_one_point_per_axis(tmp_path):
     assert (tmp_path / "sw" / "points" / "1" / "metrics.jsonl").read_text().count("\n") == 2
 
 
+UNKNOWN_TASK = ["pretrain", "--task", "pointmas"]  # the bad-input case run as a process
+
+
 @pytest.mark.parametrize("args,message", [
     (["pretrain", "--task", "pointmass", "alpah2=0.1"], "unknown config key 'alpah2'; did you mean 'alpha2'?"),
     (["pretrain", "--task", "pointmass", "alpha2=-1"], "alpha2 must be >= 0, got -1.0"),
     (["pretrain", "--task", "pointmass", "batch_size=0"], "batch_size must be > 0, got 0"),
     (["pretrain", "--task", "pointmass", "num_envs=many"], "num_envs must be an integer, got 'many'"),
-    (["pretrain", "--task", "pointmas"], "unknown task 'pointmas' (did you mean 'pointmass'?)"),
+    (UNKNOWN_TASK, "unknown task 'pointmas' (did you mean 'pointmass'?)"),
     (["pretrain", "--config", "experiments/nope.yaml"], "experiment file not found: experiments/nope.yaml"),
     (["sweep", "--exp", "experiments/nope.yaml"], "experiment file not found"),
     (["pretrain", "--task", "pointmass", "-:"], "unrecognized arguments: -:"),  # argparse's errors: one line too
 ])
 def test_bad_input_is_one_line_and_writes_nothing(tmp_path, args, message):
     # the unknown task through `python -m skill_mjx`, the others through cli.main in this process
-    run = cli if args == ["pretrain", "--task", "pointmas"] else cli_here
+    run = cli if args == UNKNOWN_TASK else cli_here
     res = run(*args, *([f"run_dir={tmp_path}"] if args[0] == "pretrain" else []))
     assert res.returncode == 2, res.stdout + res.stderr
     lines = res.stderr.strip().splitlines()
