@@ -68,7 +68,7 @@ SCRIPT = textwrap.dedent("""
     s4, m4 = res.state, res.history[-1]
     leaves = lambda s: [np.asarray(x) for x in jax.tree.leaves((s.params, s.target_q, s.opt_state, s.norm))]
     l1, l4 = leaves(s1), leaves(s4)
-    _, restored, rcfg, _ = restore_run(res.run_dir)
+    _, restored, rcfg, _, rstep = restore_run(res.run_dir)
     same = all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(unshard(s4.params)),
                                                     jax.tree.leaves(restored.params)))
     # its skills export (one device's copy of the replicated networks) reads back the same networks
@@ -80,7 +80,7 @@ SCRIPT = textwrap.dedent("""
                                              jax.tree.leaves((eparams, enorm))))
     info = json.load(open(sys.argv[1] + "/dp-skills/skills.json"))
     print(json.dumps({
-        "train_devices": rcfg.devices, "restored_same": same, "export_same": export_same,
+        "train_devices": rcfg.devices, "restored_same": same, "restored_step": rstep, "export_same": export_same,
         "export_devices": info["devices"], "chunks": len(res.history),
         "chunk_compiles": compiled.count("Compiling jit(step)"),
         "unsharded_leaves": sum(x.sharding.spec != PartitionSpec("shard") for x in jax.tree.leaves(s4)),
@@ -125,7 +125,7 @@ def test_four_devices_match_one_device_with_the_same_total_batch(one_process):
     # one compile of the chunk for both chunks: every state leaf comes back sharded over the shard
     # axis as it went in (left to XLA, the zero-size ones came back replicated: a second compile)
     assert r["chunk_compiles"] == 1 and r["unsharded_leaves"] == 0, r
-    assert r["restored_same"]
+    assert r["restored_same"] and r["restored_step"] == 192  # the newest checkpoint, by its step
     # ... and exports to skills that record the 4 devices and restore the same networks on one
     assert r["export_same"] and r["export_devices"] == 4
 

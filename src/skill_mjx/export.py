@@ -52,7 +52,7 @@ def restore_params(run_dir, step: int | None = None, env=None):
     from skill_mjx.train import build_learner, read_run_config, restore_run
 
     if not is_export(run_dir):
-        learner, state, cfg, env = restore_run(run_dir, step=step, env=env, donate=False)
+        learner, state, cfg, env, _ = restore_run(run_dir, step=step, env=env, donate=False)
         return learner, state.params, state.norm, cfg, env
     info = _read_info(Path(run_dir))
     cfg = read_run_config(run_dir)
@@ -85,17 +85,17 @@ def _read_info(path: Path) -> dict:
 
 
 def _export_run(run_dir: Path, dest: Path, step: int | None) -> None:
-    from skill_mjx.train import read_run_config, write_run_config
+    from skill_mjx.train import restore_run, write_run_config
 
     if is_export(run_dir):
         raise ConfigError(f"{run_dir} is already a skills export")
     if (run_dir / "transfer.json").is_file():
         raise ConfigError(f"{run_dir} is a transfer run; export the pretraining run it names")
-    if step is None:  # the newest valid checkpoint (each newer broken one is warned about)
-        step = checkpoint.latest_valid(run_dir, read_run_config(run_dir))
-        if step is None:
-            raise checkpoint.CheckpointError(f"run {run_dir} has no valid checkpoint to export")
-    _, params, norm, cfg, _ = restore_params(run_dir, step=step)
+    if step is None and not checkpoint.list_checkpoints(run_dir):
+        raise checkpoint.CheckpointError(f"run {run_dir} has no valid checkpoint to export")
+    # step None: the newest valid checkpoint (each newer broken one is warned about), read once
+    _, state, cfg, _, step = restore_run(run_dir, step=step, donate=False)
+    params, norm = state.params, state.norm
     one = cfg.replace(devices=1)
     dest.mkdir(parents=True)
     write_run_config(dest, one)

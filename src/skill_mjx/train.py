@@ -266,7 +266,8 @@ def build_learner(config: Config, env, donate: bool = True, devices=None):
 
 
 def restore_run(run_dir: str | Path, step: int | None = None, env=None, donate: bool = True):
-    """A run folder's learner and restored state: (learner, state, config, env).
+    """A run folder's learner and restored state: (learner, state, config, env, step), step the
+    checkpoint's (the newest valid one when `step` is None).
 
     The one place that rebuilds a run from its config.yaml and checkpoint
     (transfer, plots and the API go through it). env: the env the run trained
@@ -279,10 +280,10 @@ def restore_run(run_dir: str | Path, step: int | None = None, env=None, donate: 
     env = envs.make(cfg.task) if env is None else env
     _, learner = build_learner(cfg, env, donate=donate, devices=jax.local_devices()[:1] if cfg.devices > 1 else None)
     target = jax.eval_shape(lambda: learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))
-    state, _ = checkpoint.restore(run_dir, target, cfg, step=step)
+    state, meta = checkpoint.restore(run_dir, target, cfg, step=step)
     if cfg.devices > 1:
-        return learner.learner, unshard(state), cfg, env
-    return learner, state, cfg, env
+        return learner.learner, unshard(state), cfg, env, meta["step"]
+    return learner, state, cfg, env, meta["step"]
 
 
 def _cut_jsonl(path: Path, keep: int) -> list[dict]:
