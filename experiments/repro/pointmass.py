@@ -121,6 +121,7 @@ def analyse_point(point_dir: Path, key):
         "alpha3": cfg.alpha3,
         "lr_embedding": cfg.lr_embedding or cfg.lr_policy,  # the Adam rate p(z|t) learned at
         "lr_embedding_switch": cfg.lr_embedding_switch,  # ... after this many updates at lr_policy
+        "z_period": cfg.z_period,  # pretraining steps z was held (0: the whole episode); the analysis holds it throughout
         "success": [float(np.mean(np.asarray(succ)[tasks == t])) for t in range(T)],
         "goals_reached": per_task_goals,
         "n_goals_reached": len({g for gs in per_task_goals.values() for g in gs}),

@@ -7,11 +7,11 @@
 # Budget per point: STEPS env steps (default 1 M), 128 envs, batch 128 x N=10, 2 updates per
 # iteration (replay ratio 20, the CPU profile's). Per-point metrics are packed into
 # OUT/metrics-<stage>.tgz (the device tool brings back a limited number of files).
-# Stages (default: all, in this order): lremb gauss-long alpha leftright dup
+# Stages (default: all, in this order): lremb gauss-long alpha zperiod leftright dup
 set -u
 OUT=${1:?usage: pointmass_gpu.sh OUT_DIR [STAGE ...]}
 shift
-STAGES=${*:-lremb gauss-long alpha leftright dup}
+STAGES=${*:-lremb gauss-long alpha zperiod leftright dup}
 STEPS=${STEPS:-1000000}
 mkdir -p "$OUT"
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/skill_mjx_jax_cache}
@@ -33,13 +33,17 @@ for stage in $STAGES; do
             --grid alpha2=0.1 seed=0,1,2,3,4,5 --tag=-long ;;
     alpha)
         $P --only 4goal-bernoulli $S --grid lr_embedding=1e-5 alpha1=0.01,2.0,5.0 alpha2=0.03,0.1,0.2 seed=0,1,2 --tag=-alpha ;;
+    zperiod)  # z resampled every 10 / 25 steps of the 50-step episode in pretraining (results.md 1f); 0 is lremb's
+        for zp in 10 25; do
+            $P --only 4goal-bernoulli $S lr_embedding=1e-5 z_period=$zp --grid alpha2=0.1 seed=0,1,2 --tag=-z$zp
+        done ;;
     leftright)  # slow from the start, fast-then-slow (2k / 8k updates at lr_policy), shared rate (results.md 3)
         $P --only leftright-inference,leftright-noinference $S lr_embedding=1e-5 \
             --grid lr_embedding_switch=0,2000,8000,1e9 seed=0,1,2 ;;
     dup)
         $P --only 4task-dup $S lr_embedding=1e-5 --grid lr_embedding_switch=0,2000,1e9 alpha2=0.01,0.1 seed=0,1,2 ;;
     *)
-        echo "unknown stage $stage (lremb gauss-long alpha leftright dup)" >&2; exit 2 ;;
+        echo "unknown stage $stage (lremb gauss-long alpha zperiod leftright dup)" >&2; exit 2 ;;
     esac
     pack "$stage"
 done
