@@ -23,8 +23,8 @@ def headless():
     try:
         with render.renderer(model, 32, 24) as r:
             r.render()
-    except Exception as err:  # no libOSMesa / EGL, or no PyOpenGL
-        pytest.skip(f"headless GL ({render.gl_backend()}) unavailable: {type(err).__name__}: {err}")
+    except render.GLUnavailable as err:  # no libOSMesa / EGL, or no PyOpenGL: the message names which
+        pytest.skip(str(err))
     return render.gl_backend()
 
 
@@ -71,3 +71,32 @@ def test_mp4_without_encoder_says_so(tmp_path, monkeypatch):
     monkeypatch.setattr(shutil, "which", lambda name: None)
     with pytest.raises(RuntimeError, match="ffmpeg"):
         render.write_video([np.zeros((8, 8, 3), np.uint8)], tmp_path / "x.mp4", fps=10)
+
+
+def test_no_headless_gl_is_one_clear_error_before_any_rollout(tmp_path, monkeypatch, capsys):
+    def no_library(backend):
+        raise ImportError("libOSMesa.so.8: cannot open shared object file")
+
+    monkeypatch.setattr(render, "_context_class", no_library)
+    monkeypatch.setattr(render, "rollout", lambda *a, **k: pytest.fail("rolled out (and compiled) with no GL context"))
+    out = tmp_path / "x.gif"
+    assert render.main(["--task", "pointmass-leftright", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    # names the backend, what failed and the fix; no traceback, no file
+    assert err.startswith("error: headless GL (") and "libOSMesa.so.8" in err and "MUJOCO_GL=" in err, err
+    assert "Traceback" not in err and not out.exists()
+    # the renderer's own argument checks (made before it asks for a context) are not taken for a
+    # missing library
+    monkeypatch.undo()
+    with pytest.raises(ValueError, match="framebuffer"):
+        with render.renderer(load_model("pointmass.xml"), 100000, 24):
+            pass
+
+
+def test_cli_names_an_unknown_task_and_a_wrong_format(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(render, "_context_class", lambda backend: pytest.fail("made a GL context for an unknown task"))
+    assert render.main(["--task", "pointmass-lefright", "--out", str(tmp_path / "x.gif")]) == 2
+    assert "unknown task 'pointmass-lefright' (did you mean 'pointmass-leftright'?)" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        render.main(["--task", "pointmass-leftright", "--out", str(tmp_path / "x.avi")])
+    assert exit_info.value.code == 2 and "unsupported video format '.avi'" in capsys.readouterr().err

@@ -265,8 +265,8 @@ def write_video(model, roll: api.Rollout, episodes, out: Path, width: int, heigh
     datas = [jax.tree.map(lambda x, i=i, t=t: x[i, t], states) for i in episodes for t in range(0, L1, every)]
     try:
         frames = render.draw(env.mj_model, datas, width, height)
-    except Exception as e:  # no headless GL (libOSMesa / EGL)
-        note(f"no video ({out.name}): headless rendering failed: {type(e).__name__}: {e}")
+    except render.GLUnavailable as e:  # no headless GL (libOSMesa / EGL): the message names the fix
+        note(f"no video ({out.name}): {e}")
         return None
     return render.write_video(frames, out, fps=1.0 / (every * control_dt))
 

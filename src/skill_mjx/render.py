@@ -43,6 +43,16 @@ def gl_backend() -> str:
     return "egl" if jax.default_backend() == "gpu" else "osmesa"
 
 
+class GLUnavailable(RuntimeError):
+    """No headless OpenGL context could be made here (no OSMesa library, no EGL driver)."""
+
+
+_GL_FIX = {
+    "osmesa": "install OSMesa (Debian/Ubuntu: apt install libosmesa6), or set MUJOCO_GL=egl where a GPU driver provides EGL",
+    "egl": "EGL needs a GPU driver's libEGL; on a machine without one set MUJOCO_GL=osmesa (Debian/Ubuntu: apt install libosmesa6)",
+}
+
+
 def _context_class(backend: str):
     os.environ.setdefault("PYOPENGL_PLATFORM", backend)  # read by PyOpenGL when mujoco's context module loads
     return importlib.import_module(f"mujoco.{backend}").GLContext
@@ -53,11 +63,15 @@ def renderer(model: mujoco.MjModel, width: int, height: int, backend: str | None
     """A `mujoco.Renderer` on a headless context, closed on exit."""
     from mujoco.rendering.classic import gl_context
 
-    cls = _context_class(backend or gl_backend())
+    backend = backend or gl_backend()
     saved = getattr(gl_context, "GLContext", None)
-    gl_context.GLContext = cls  # the renderer makes its context from this module attribute
     try:
+        gl_context.GLContext = _context_class(backend)  # the renderer makes its context from this module attribute
         r = mujoco.Renderer(model, height=height, width=width)
+    except ValueError:  # the renderer's own checks of its arguments (e.g. a size beyond the framebuffer)
+        raise
+    except Exception as err:  # no library, no driver, no PyOpenGL: the context could not be made
+        raise GLUnavailable(f"headless GL ({backend}) unavailable: {type(err).__name__}: {err} -- {_GL_FIX.get(backend, 'set MUJOCO_GL=osmesa or egl')}") from err
     finally:
         gl_context.GLContext = saved
     try:
@@ -167,6 +181,11 @@ def render(
     Frames are taken every round(env_rate / fps) control steps, so the video
     plays in real time at about `fps`.
     """
+    from skill_mjx import envs
+
+    envs.make(task, stage)  # an unknown task fails first, naming the closest (built once: the rollout reuses it)
+    with renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 1, 1):
+        pass  # no headless GL: say so before the rollout compiles
     env, datas = rollout(task, steps, seed, policy, num_envs, stage)
     control_dt = getattr(env, "control_dt", None)
     if control_dt is None:
@@ -189,8 +208,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--camera", default="front", help="camera name (the arm scenes have 'front')")
     p.add_argument("--fps", type=float, default=25.0)
     args = p.parse_args(argv)
-    out = render(args.task, args.out, args.steps, args.seed, width=args.width, height=args.height,
-                 camera=args.camera, fps=args.fps, stage=args.stage)
+    if args.out.suffix.lower() not in (".gif", ".mp4"):
+        p.error(f"--out {args.out}: unsupported video format {args.out.suffix!r}; use .gif or .mp4")
+    from skill_mjx import envs
+
+    try:
+        out = render(args.task, args.out, args.steps, args.seed, width=args.width, height=args.height,
+                     camera=args.camera, fps=args.fps, stage=args.stage)
+    except (GLUnavailable, envs.UnknownTaskError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     print(f"wrote {out}")
     return 0
 
