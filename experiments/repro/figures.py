@@ -44,7 +44,8 @@ def trajectories(results: dict, name: str, npz: Path, out: Path, tag: str) -> Pa
         ax.set_yticks([])
         a3 = f" α3={p['alpha3']}" if "alpha3" in p else ""
         a1 = f"α1={p['alpha1']:g} " if "alpha1" in p else ""
-        ax.set_title(f"{a1}α2={p['alpha2']}{a3}\n{_lr(p)} seed {p['seed']}: {p['n_goals_reached']} goal(s)", fontsize=8)
+        zp = f", z every {p['z_period']}" if p.get("z_period") else ""  # resampled in pretraining
+        ax.set_title(f"{a1}α2={p['alpha2']}{a3}\n{_lr(p)}{zp} seed {p['seed']}: {p['n_goals_reached']} goal(s)", fontsize=8)
     fig.suptitle(f"{name}: 100 embedding samples per task,\nmean actions ({tag})", fontsize=9)
     return save_figure(fig, out / f"{name}-{tag}.png", dpi=110 if len(points) <= 9 else 70)  # big grids: small files
 
