@@ -47,7 +47,8 @@ def trajectories(results: dict, name: str, npz: Path, out: Path, tag: str) -> Pa
         zp = f", z every {p['z_period']}" if p.get("z_period") else ""  # resampled in pretraining
         ax.set_title(f"{a1}α2={p['alpha2']}{a3}\n{_lr(p)}{zp} seed {p['seed']}: {p['n_goals_reached']} goal(s)", fontsize=8)
     fig.suptitle(f"{name}: 100 embedding samples per task,\nmean actions ({tag})", fontsize=9)
-    return save_figure(fig, out / f"{name}-{tag}.png", dpi=110 if len(points) <= 9 else 70)  # big grids: small files
+    top = 1 - 0.45 / fig.get_figheight()  # the two-line title's own band, whatever the grid's height
+    return save_figure(fig, out / f"{name}-{tag}.png", dpi=110 if len(points) <= 9 else 70, rect=(0, 0, 1, top))  # big grids: small files
 
 
 def _first(x):

@@ -217,10 +217,11 @@ def _styles(tasks: np.ndarray, names) -> list[tuple]:
     return [(_colour(int(t)), names[int(t)] if i == 0 or tasks[i - 1] != t else None) for i, t in enumerate(tasks)]
 
 
-def save_figure(fig, path: Path, dpi: int = 110) -> Path:
-    """Lay out, write (making the folder) and close `fig`."""
+def save_figure(fig, path: Path, dpi: int = 110, rect=None) -> Path:
+    """Lay out (inside `rect`, figure fractions (left, bottom, right, top), if given), write
+    (making the folder) and close `fig`."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
+    fig.tight_layout(rect=rect)
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
