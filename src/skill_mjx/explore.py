@@ -257,9 +257,8 @@ def write_video(model, roll: api.Rollout, episodes, out: Path, width: int, heigh
         note(f"no video ({out.name}): skill_mjx.render is not available ({e})")
         return None
     env = model.env
-    control_dt = getattr(env, "control_dt", None) or float(env.mj_model.opt.timestep) * (
-        getattr(env, "substeps", None) or getattr(getattr(env, "spec", None), "substeps", 1))
-    every = max(1, int(round(1.0 / (fps * control_dt))))
+    dt = render.control_dt(env)
+    every = max(1, int(round(1.0 / (fps * dt))))
     states = jax.device_get(roll.states)
     L1 = jax.tree.leaves(states)[0].shape[1]
     datas = [jax.tree.map(lambda x, i=i, t=t: x[i, t], states) for i in episodes for t in range(0, L1, every)]
@@ -268,7 +267,7 @@ def write_video(model, roll: api.Rollout, episodes, out: Path, width: int, heigh
     except render.GLUnavailable as e:  # no headless GL (libOSMesa / EGL): the message names the fix
         note(f"no video ({out.name}): {e}")
         return None
-    return render.write_video(frames, out, fps=1.0 / (every * control_dt))
+    return render.write_video(frames, out, fps=1.0 / (every * dt))
 
 
 # ------------------------------------------------------------------ driver

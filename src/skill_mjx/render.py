@@ -112,6 +112,15 @@ def rollout(
     return env, frames
 
 
+def control_dt(env) -> float:
+    """Seconds of simulated time per control step of `env`."""
+    dt = getattr(env, "control_dt", None)
+    if dt is None:
+        substeps = getattr(env, "substeps", None) or getattr(getattr(env, "spec", None), "substeps", 1)
+        dt = float(env.mj_model.opt.timestep) * substeps
+    return dt
+
+
 def draw(
     mj_model: mujoco.MjModel,
     datas: Sequence[mjx.Data],
@@ -120,23 +129,38 @@ def draw(
     camera: str | int = "front",
 ) -> list[np.ndarray]:
     """RGB frames [height, width, 3] (uint8) of unbatched MJX Data."""
+    with renderer(mj_model, width, height) as r:
+        return _frames(r, mj_model, datas, camera)
+
+
+def _frames(r: mujoco.Renderer, mj_model: mujoco.MjModel, datas: Sequence[mjx.Data], camera: str | int) -> list[np.ndarray]:
     if isinstance(camera, str) and mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_CAMERA, camera) < 0:
         camera = -1  # scenes without that camera: MuJoCo's free camera
     images = []
-    with renderer(mj_model, width, height) as r:
-        for d in datas:
-            mj = mjx.get_data(mj_model, jax.device_get(d))
-            mujoco.mj_forward(mj_model, mj)
-            r.update_scene(mj, camera=camera)
-            images.append(r.render().copy())
+    for d in datas:
+        mj = mjx.get_data(mj_model, jax.device_get(d))
+        mujoco.mj_forward(mj_model, mj)
+        r.update_scene(mj, camera=camera)
+        images.append(r.render().copy())
     return images
+
+
+VIDEO_FORMATS = (".gif", ".mp4")
+
+
+def _video_format(out: Path) -> str:
+    """`out`'s suffix, lower case, if it is a format `write_video` writes."""
+    suffix = Path(out).suffix.lower()
+    if suffix not in VIDEO_FORMATS:
+        raise ValueError(f"unsupported video format {suffix!r}: use .gif or .mp4")
+    return suffix
 
 
 def write_video(frames: Sequence[np.ndarray], out: Path, fps: float) -> Path:
     """Write frames as GIF (Pillow) or MP4 (imageio, else an ffmpeg binary)."""
     out = Path(out)
+    suffix = _video_format(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    suffix = out.suffix.lower()
     if suffix == ".gif":
         from PIL import Image
 
@@ -144,8 +168,6 @@ def write_video(frames: Sequence[np.ndarray], out: Path, fps: float) -> Path:
         duration = max(20, int(round(1000.0 / fps)))  # GIF delays are in 10 ms; viewers clamp < 20 ms
         images[0].save(out, save_all=True, append_images=images[1:], duration=duration, loop=0)
         return out
-    if suffix != ".mp4":
-        raise ValueError(f"unsupported video format {suffix!r}: use .gif or .mp4")
     try:
         import imageio.v2 as imageio
 
@@ -183,17 +205,14 @@ def render(
     """
     from skill_mjx import envs
 
-    envs.make(task, stage)  # an unknown task fails first, naming the closest (built once: the rollout reuses it)
-    with renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 1, 1):
-        pass  # no headless GL: say so before the rollout compiles
-    env, datas = rollout(task, steps, seed, policy, num_envs, stage)
-    control_dt = getattr(env, "control_dt", None)
-    if control_dt is None:
-        substeps = getattr(env, "substeps", None) or getattr(getattr(env, "spec", None), "substeps", 1)
-        control_dt = float(env.mj_model.opt.timestep) * substeps
-    every = max(1, int(round(1.0 / (fps * control_dt))))
-    frames = draw(env.mj_model, datas[::every], width, height, camera)
-    return write_video(frames, Path(out), fps=1.0 / (every * control_dt))
+    _video_format(out)
+    model = envs.make(task, stage).mj_model  # an unknown task fails first, naming the closest (built once)
+    with renderer(model, width, height) as r:  # then missing headless GL, before the rollout compiles
+        env, datas = rollout(task, steps, seed, policy, num_envs, stage)
+        dt = control_dt(env)
+        every = max(1, int(round(1.0 / (fps * dt))))
+        frames = _frames(r, model, datas[::every], camera)
+    return write_video(frames, Path(out), fps=1.0 / (every * dt))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -208,8 +227,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--camera", default="front", help="camera name (the arm scenes have 'front')")
     p.add_argument("--fps", type=float, default=25.0)
     args = p.parse_args(argv)
-    if args.out.suffix.lower() not in (".gif", ".mp4"):
-        p.error(f"--out {args.out}: unsupported video format {args.out.suffix!r}; use .gif or .mp4")
+    try:
+        _video_format(args.out)
+    except ValueError as e:
+        p.error(f"--out {args.out}: {e}")
     from skill_mjx import envs
 
     try:

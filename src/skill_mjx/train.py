@@ -282,7 +282,7 @@ def restore_run(run_dir: str | Path, step: int | None = None, env=None, donate: 
     target = jax.eval_shape(lambda: learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))
     state, meta = checkpoint.restore(run_dir, target, cfg, step=step)
     if cfg.devices > 1:
-        return learner.learner, unshard(state), cfg, env, meta["step"]
+        learner, state = learner.learner, unshard(state)
     return learner, state, cfg, env, meta["step"]
 
 
