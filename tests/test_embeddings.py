@@ -112,6 +112,60 @@ def test_spec_rejects_bad_values():
         EmbeddingSpec("categorical", 3)
     with pytest.raises(ValueError, match="temperature"):
         EmbeddingSpec("bernoulli", 3, 0.0)
+    with pytest.raises(ValueError, match="std_bound"):
+        EmbeddingSpec("gaussian", 3, 0.5, "tanh")
+
+
+def test_soft_std_bound_stays_in_bounds_is_near_identity_inside_and_keeps_a_gradient_beyond():
+    """`bound_log_std`: hand-computed values, and the dead gradient of the clip at a bound."""
+    from skill_mjx.networks import bound_log_std
+
+    lo, hi = -5.0, 2.0
+    x = jnp.array([-40.0, -6.0, -5.0, -1.0, 0.0, 1.0, 2.0, 3.0, 40.0])
+    soft = bound_log_std(x, lo, hi, "soft")
+    # within softplus(hi - lo) - (hi - lo) = 9.1e-4 of the bounds (the second softplus's overshoot)
+    assert bool(jnp.all((soft >= lo) & (soft <= hi + 1e-3)))
+    # at 0: hi - softplus(2) = -0.1269, then lo + softplus(4.8731) = -0.1193 (by hand: log1p(exp(.)))
+    sp = lambda v: np.log1p(np.exp(v))  # noqa: E731
+    np.testing.assert_allclose(soft[4], lo + sp(hi - sp(hi - 0.0) - lo), atol=1e-6)
+    np.testing.assert_allclose(float(soft[4]), -0.1193, atol=1e-4)
+    np.testing.assert_allclose(soft[:2], [lo, lo], atol=0.32)  # saturates towards the bounds
+    np.testing.assert_allclose(soft[-1], hi, atol=1e-3)
+    g_soft = jax.vmap(jax.grad(lambda v: bound_log_std(v, lo, hi, "soft")))(x)
+    g_clip = jax.vmap(jax.grad(lambda v: bound_log_std(v, lo, hi, "clip")))(x)
+    np.testing.assert_array_equal(np.asarray(g_clip)[[1, 7]], [0.0, 0.0])  # beyond a bound: the clip's gradient is dead
+    assert bool(jnp.all(g_soft[1:-1] > 0)) and float(g_soft[4]) > 0.8  # never zero within ~10 of a bound
+    np.testing.assert_allclose(bound_log_std(x, lo, hi, "clip"), jnp.clip(x, lo, hi))
+    with pytest.raises(ValueError, match="std_bound"):
+        bound_log_std(x, lo, hi, "tanh")
+
+
+def test_soft_std_bound_lets_an_entropy_bonus_and_a_loss_trade_off_where_the_clip_sticks():
+    """Adam on -α·H + loss at a Gaussian's log std started past the upper bound: with the clip
+    nothing moves (zero gradient); with the soft bound the loss pulls the std down to its optimum."""
+    import optax
+
+    def run(kind):
+        spec = EmbeddingSpec("gaussian", 1, 0.5, kind)
+        opt = optax.adam(0.05, b2=0.99)
+        params = jnp.array([0.0, 3.0])  # mean 0, log std 3 (past the bound of 2)
+        state = opt.init(params)
+
+        def loss(p):
+            d = spec.make(p)  # E[z^2] = std^2 (closed form), minus a small entropy bonus
+            return jnp.exp(2 * d.log_std[0]) - 1e-2 * d.entropy()
+
+        def step(_, carry):
+            params, state = carry
+            upd, state = opt.update(jax.grad(loss)(params), state)
+            return optax.apply_updates(params, upd), state
+
+        params, _ = jax.jit(lambda c: jax.lax.fori_loop(0, 3000, step, c))((params, state))
+        return float(spec.make(params).log_std[0])
+
+    assert run("clip") == pytest.approx(2.0)  # stuck at the bound
+    # the optimum of std^2 - 0.01 log std: std^2 = 0.005, log std = 0.5 log 0.005 = -2.65
+    assert run("soft") == pytest.approx(0.5 * np.log(0.005), abs=0.05)
 
 
 @pytest.mark.parametrize("dist", [Gaussian(jnp.array([[0.5, -1.0]]), jnp.array([[-1.0, 0.0]])),

@@ -24,3 +24,21 @@ def test_trajectory_spread_pooled_and_per_task_by_hand():
     same = np.repeat(xy[:1], 2, axis=0)
     _, per = pointmass.trajectory_spread(np.concatenate([same, xy[2:]]), tasks)
     assert per[0] == 0.0 and per[1] == pytest.approx(0.5)
+
+
+def test_curves_table_picks_the_first_record_at_or_after_each_step(tmp_path):
+    import json
+
+    import curves
+
+    run = tmp_path / "a"
+    run.mkdir()
+    recs = [{"env_steps": 100, "updates": 0, "embedding/entropy": [1.0, 2.0], "embedding/kl": [[0.0, 0.5], [0.5, 0.0]]},
+            {"env_steps": 200, "updates": 8, "embedding/entropy": [3.0, 4.0], "embedding/kl": [[0.0, 0.25], [0.25, 0.0]],
+             "q/online": 1.5}]
+    (run / "metrics.jsonl").write_text("\n".join(json.dumps(r) for r in recs) + "\n")
+    rows = curves.table([run], ["embedding/entropy", "embedding/kl", "q/online"], [150, 200, 300]).splitlines()
+    assert rows[2] == f"| {run} | 200 | 8 | 3 / 4 | 0.25 | 1.5 |"  # 150 -> the record at 200
+    assert len(rows) == 4  # 300: past the last record, no row
+    with pytest.raises(SystemExit, match="metrics.jsonl"):
+        curves.table([tmp_path / "missing"], ["q/online"], [0])

@@ -70,6 +70,7 @@ class Config:
     inference_action: bool = True  # q(z|a, s^H) (Eq. 3); False: q(z|s^H), states only (Fig. 1)
     normalize_obs: bool = True
     compute_dtype: str = "float32"  # hidden layers' arithmetic; "bfloat16": mixed precision (params, outputs, losses f32)
+    std_bound: str = "clip"  # how π's and the Gaussian p(z|t) / q(z|.)'s log std stay in [-5, 2]: "clip" or "soft" (networks.bound_log_std)
     fold_bias: bool = False  # each layer's bias inside its matmul ([x, 1] @ [W; b]): same params, fewer GPU kernels (networks.FoldedDense)
     # evaluation (fixed protocol, skill_mjx.evaluation) and output
     eval_every: int = 20_000  # env steps between evaluations; 0 = only at the end
@@ -98,6 +99,7 @@ _CHOICES = {
     "trace_z_ratio": ("per_draw", "every_step"),
     "target_update": ("polyak", "copy"),
     "compute_dtype": ("float32", "bfloat16"),
+    "std_bound": ("clip", "soft"),
 }
 _POSITIVE = (
     "total_env_steps", "latent_dim", "temperature", "num_envs", "replay_capacity", "batch_size", "seq_len",

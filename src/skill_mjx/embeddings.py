@@ -27,6 +27,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from skill_mjx.networks import STD_BOUNDS, bound_log_std
+
 KINDS = ("gaussian", "bernoulli", "taskid", "none")
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 _EPS = 1e-6
@@ -148,11 +150,13 @@ class Constant:
 
 @dataclasses.dataclass(frozen=True)
 class EmbeddingSpec:
-    """Static description of an embedding class: kind, dimension, temperature."""
+    """Static description of an embedding class: kind, dimension, temperature, and how a Gaussian's
+    log std is bounded (``networks.bound_log_std``: p(z|t) and q(z|a,s^H) alike)."""
 
     kind: str = "gaussian"
     dim: int = 3
     temperature: float = 0.5
+    std_bound: str = "clip"
 
     def __post_init__(self):
         params_size(self.kind, self.dim)
@@ -160,6 +164,8 @@ class EmbeddingSpec:
             raise ValueError(f"latent_dim must be positive, got {self.dim}")
         if not self.temperature > 0:
             raise ValueError(f"temperature must be positive, got {self.temperature}")
+        if self.std_bound not in STD_BOUNDS:
+            raise ValueError(f"std_bound must be one of {STD_BOUNDS}, got {self.std_bound!r}")
 
     @property
     def params_size(self) -> int:
@@ -176,5 +182,5 @@ class EmbeddingSpec:
             raise ValueError(f"embedding {self.kind!r} has no parameters; use Networks.embed")
         if self.kind == "gaussian":
             mean, log_std = jnp.split(params, 2, axis=-1)
-            return Gaussian(mean, jnp.clip(log_std, LOG_STD_MIN, LOG_STD_MAX))
+            return Gaussian(mean, bound_log_std(log_std, LOG_STD_MIN, LOG_STD_MAX, self.std_bound))
         return RelaxedBernoulli(params, self.temperature)

@@ -61,9 +61,10 @@ def hparams_from(config: Config) -> HParams:
 
 def make_networks(config: Config, env) -> Networks:
     dim = {"taskid": env.num_tasks, "none": 0}.get(config.embedding, config.latent_dim)
-    spec = EmbeddingSpec(config.embedding, dim, config.temperature)
+    spec = EmbeddingSpec(config.embedding, dim, config.temperature, config.std_bound)
     return Networks(
-        policy=nw.Policy(config.policy_hidden, env.action_size, dtype=config.compute_dtype, fold_bias=config.fold_bias),
+        policy=nw.Policy(config.policy_hidden, env.action_size, dtype=config.compute_dtype, fold_bias=config.fold_bias,
+                         std_bound=config.std_bound),
         q=nw.QNetwork(config.q_hidden, dtype=config.compute_dtype, fold_bias=config.fold_bias),
         inference=nw.Inference(config.inference_hidden, spec.params_size, config.inference_action, dtype=config.compute_dtype,
                                fold_bias=config.fold_bias),

@@ -22,6 +22,26 @@ import jax.numpy as jnp
 from flax import struct
 
 POLICY_LOG_STD_MIN, POLICY_LOG_STD_MAX = -5.0, 2.0
+STD_BOUNDS = ("clip", "soft")
+
+
+def bound_log_std(x: jax.Array, lo: float, hi: float, kind: str = "clip") -> jax.Array:
+    """A log std kept in [lo, hi] (Config.std_bound).
+
+    ``clip``: ``jnp.clip``; its gradient is zero outside the bounds, so a log std pushed past one
+    (by Adam's constant-size steps under a small entropy weight) stays there whatever the loss
+    asks later. ``soft``: ``hi - softplus(hi - x)``, then ``lo + softplus(. - lo)`` (the bounded
+    log variance of Chua et al. 2018, PETS): close to x inside the bounds, smooth, at most
+    softplus(hi - lo) - (hi - lo) (9e-4 for [-5, 2]) beyond them, and its gradient shrinks
+    towards a bound but stays nonzero (until float32 underflow, ~100 past it), so every term of
+    the loss keeps its say in which way the log std moves.
+    """
+    if kind == "clip":
+        return jnp.clip(x, lo, hi)
+    if kind != "soft":
+        raise ValueError(f"std_bound must be one of {STD_BOUNDS}, got {kind!r}")
+    x = hi - jax.nn.softplus(hi - x)
+    return lo + jax.nn.softplus(x - lo)
 
 
 class FoldedDense(nn.Module):
@@ -73,12 +93,13 @@ class Policy(nn.Module):
     action_size: int
     dtype: str = "float32"
     fold_bias: bool = False
+    std_bound: str = "clip"
 
     @nn.compact
     def __call__(self, obs, z):
         out = MLP(self.hidden, 2 * self.action_size, final_scale=0.01, dtype=self.dtype, fold_bias=self.fold_bias)(jnp.concatenate([obs, z], -1))
         mean, log_std = jnp.split(out, 2, axis=-1)
-        return mean, jnp.clip(log_std, POLICY_LOG_STD_MIN, POLICY_LOG_STD_MAX)
+        return mean, bound_log_std(log_std, POLICY_LOG_STD_MIN, POLICY_LOG_STD_MAX, self.std_bound)
 
 
 class QNetwork(nn.Module):
