@@ -239,3 +239,18 @@ def test_folded_bias_is_the_same_networks_and_the_same_training():
     np.testing.assert_allclose(float(mf["loss/critic"]), float(m["loss/critic"]), rtol=1e-3)
     for a, b in zip(jax.tree.leaves(ts.params), jax.tree.leaves(tsf.params)):
         np.testing.assert_allclose(b, a, rtol=1e-3, atol=1e-4)
+
+
+def test_std_bound_setting_reaches_the_policy_and_both_gaussians():
+    """`std_bound` is one setting for π, p(z|t) and q(z|a,s^H): a log std pushed past the upper
+    bound comes out at the bound under `clip` and just below it under `soft`."""
+    from skill_mjx.learner import make_networks
+
+    env = envs.make("pointmass-4goal")
+    big = jnp.concatenate([jnp.zeros(3), jnp.full(3, 4.0)])  # mean 0, log std 4 (> 2)
+    y = 2.0 - np.log1p(np.exp(-2.0))  # by hand: hi - softplus(hi - 4), then lo + softplus(y - lo)
+    for kind, want in (("clip", 2.0), ("soft", -5.0 + np.log1p(np.exp(y + 5.0)))):
+        nets = make_networks(Config(task="pointmass-4goal", std_bound=kind), env)
+        assert nets.policy.std_bound == kind
+        # p(z|t) and q share the spec's bound (losses: spec.make of both networks' outputs)
+        np.testing.assert_allclose(nets.spec.make(big).log_std, want, atol=1e-5)
