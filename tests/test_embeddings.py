@@ -112,8 +112,8 @@ def test_spec_rejects_bad_values():
         EmbeddingSpec("categorical", 3)
     with pytest.raises(ValueError, match="temperature"):
         EmbeddingSpec("bernoulli", 3, 0.0)
-    with pytest.raises(ValueError, match="std_bound"):
-        EmbeddingSpec("gaussian", 3, 0.5, "tanh")
+    with pytest.raises(ValueError, match="std_bound"):  # raised by networks.bound_log_std
+        EmbeddingSpec("gaussian", 3, 0.5, "tanh").make(jnp.zeros(6))
 
 
 def test_soft_std_bound_stays_in_bounds_is_near_identity_inside_and_keeps_a_gradient_beyond():

@@ -244,8 +244,11 @@ def test_folded_bias_is_the_same_networks_and_the_same_training():
 def test_std_bound_setting_reaches_the_policy_and_both_gaussians():
     """`std_bound` is one setting for π, p(z|t) and q(z|a,s^H): a log std pushed past the upper
     bound comes out at the bound under `clip` and just below it under `soft`."""
+    from skill_mjx import config as config_module
+    from skill_mjx import networks
     from skill_mjx.learner import make_networks
 
+    assert config_module._CHOICES["std_bound"] == networks.STD_BOUNDS  # config.py imports no jax: a copy
     env = envs.make("pointmass-4goal")
     big = jnp.concatenate([jnp.zeros(3), jnp.full(3, 4.0)])  # mean 0, log std 4 (> 2)
     y = 2.0 - np.log1p(np.exp(-2.0))  # by hand: hi - softplus(hi - 4), then lo + softplus(y - lo)

@@ -13,17 +13,18 @@ was made with it.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
+
+from skill_mjx.plots import read_records
 
 DEFAULT_KEYS = ("embedding/entropy", "embedding/kl", "entropy/policy", "trace/c_mean", "q/online")
 
 
 def records(run: Path) -> list[dict]:
-    path = run / "metrics.jsonl"
-    if not path.is_file():
-        raise SystemExit(f"error: {path} not found (a run folder holds metrics.jsonl)")
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    recs = read_records(run)  # a live run's torn last line is dropped
+    if not recs:
+        raise SystemExit(f"error: no records in {run / 'metrics.jsonl'} (a run folder holds metrics.jsonl)")
+    return recs
 
 
 def show(value) -> str:

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from skill_mjx.networks import STD_BOUNDS, bound_log_std
+from skill_mjx.networks import bound_log_std
 
 KINDS = ("gaussian", "bernoulli", "taskid", "none")
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
@@ -164,8 +164,6 @@ class EmbeddingSpec:
             raise ValueError(f"latent_dim must be positive, got {self.dim}")
         if not self.temperature > 0:
             raise ValueError(f"temperature must be positive, got {self.temperature}")
-        if self.std_bound not in STD_BOUNDS:
-            raise ValueError(f"std_bound must be one of {STD_BOUNDS}, got {self.std_bound!r}")
 
     @property
     def params_size(self) -> int:
