@@ -42,3 +42,23 @@ def test_curves_table_picks_the_first_record_at_or_after_each_step(tmp_path):
     assert len(rows) == 4  # 300: past the last record, no row
     with pytest.raises(SystemExit, match="metrics.jsonl"):
         curves.table([tmp_path / "missing"], ["q/online"], [0])
+
+
+def test_fig4_picks_each_methods_points_from_the_alpha3_grid(tmp_path):
+    import yaml
+
+    import fig4
+    from skill_mjx.sweep import load_sweep
+
+    # the ours/noinference grid as fig4.py writes it, with an α3 axis; the points as the sweep expands them
+    path = tmp_path / "sweep.yaml"
+    path.write_text(yaml.safe_dump({"base": str(fig4.HERE / "pointmass.yaml"),
+                                    "grid": {"alpha2": [0.01, 0.0], "alpha3": [0.05, 0.001], "seed": [3, 4, 5]}}))
+    _, points = load_sweep(path)
+    summary = [{"point": p} for p in points]
+    ours = fig4.points_where(summary, alpha2=0.01, alpha3=0.05)
+    noinf = fig4.points_where(summary, alpha2=0.0, alpha3=0.05)
+    assert [points[i]["seed"] for i in ours] == [3, 4, 5] == [points[i]["seed"] for i in noinf]
+    assert all(points[i]["alpha2"] == 0.01 and points[i]["alpha3"] == 0.05 for i in ours)
+    assert all(points[i]["alpha2"] == 0.0 and points[i]["alpha3"] == 0.05 for i in noinf)
+    assert len(set(ours) | set(noinf)) == 6 and fig4.points_where(summary, alpha3=0.5) == []

@@ -8,6 +8,8 @@ skills, transfer to left-then-right; minutes on a CPU).
 1. Pretraining, two vmapped sweeps over the family's experiment file ``<family>.yaml``: with the
    grid alpha2 = [the file's α2, 0] x seeds (``ours`` and ``noinference`` differ only in α2, a
    traced setting: one program), and with ``embedding: taskid`` x seeds (as ``<family>-taskid.yaml``).
+   ``--alpha3 A,B`` adds an α3 axis to the first program (α3 is traced too): taskid pretrains with A
+   and the transfers read the A points; the B points are pretrained beside them for comparison.
 2. Transfer, four vmapped transfer sweeps (`skill_mjx.transfer.run_transfer_sweep`), one per method,
    every method at the same budget (``transfer-<family>.yaml`` plus ``--transfer-set``): ours from
    the α2 > 0 points, noinference from the α2 = 0 points, taskid from the taskid points, scratch
@@ -64,12 +66,21 @@ def _evals(point_dir: Path) -> list[list[float]]:
     return [[r["env_steps"], r["success"][0]] for r in read_jsonl(point_dir / "eval.jsonl")]
 
 
+def points_where(summary: list[dict], **values) -> list[int]:
+    """Indices of a sweep summary's points with these grid values (in the sweep's order: seed last)."""
+    return [i for i, s in enumerate(summary) if all(s["point"].get(k) == v for k, v in values.items())]
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--family", required=True, choices=("pointmass", "springwall", "lwall", "railpush"))
     p.add_argument("--out", required=True)
     p.add_argument("--runs", default=None, help="run folders (default <out>/runs)")
     p.add_argument("--seeds", default="0,1,2")
+    p.add_argument("--alpha3", default=None,
+                   help="comma-separated α3 values for the ours/noinference pretraining grid (default: the family "
+                        "file's); the FIRST is the one taskid pretrains with and the transfers read, the others "
+                        "are pretrained beside it for comparison")
     p.add_argument("--pre-set", nargs="*", default=[], help="key=value for every pretraining point")
     p.add_argument("--transfer-set", nargs="*", default=[], help="key=value for every transfer point")
     p.add_argument("--stages", default="pretrain,transfer",
@@ -90,17 +101,26 @@ def main(argv=None) -> None:
     if args.cache is not None or not jax.config.jax_compilation_cache_dir:
         jax.config.update("jax_compilation_cache_dir", str(runs / "xla-cache") if args.cache is None else args.cache or None)
     pre_over, tr_over = parse_overrides(args.pre_set), parse_overrides(args.transfer_set)
-    alpha2 = float(read_file(HERE / f"{fam}.yaml")["alpha2"])
+    fam_cfg = from_dict(read_file(HERE / f"{fam}.yaml"))
+    alpha2 = fam_cfg.alpha2
+    try:
+        alpha3s = [float(a) for a in args.alpha3.split(",")] if args.alpha3 else [fam_cfg.alpha3]
+    except ValueError:
+        p.error(f"--alpha3 takes comma-separated numbers, got {args.alpha3!r}")
+    if "alpha3" in pre_over and args.alpha3:
+        p.error("give α3 once: --alpha3 or --pre-set alpha3=..., not both")
+    if "alpha3" in pre_over:
+        alpha3s = [float(pre_over.pop("alpha3"))]
     logs, skills = out / f"{fam}-logs", out / "skills"
     path = out / "fig4-results.json"
     results = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "family": fam, "seeds": seeds,
-               "pre_set": args.pre_set, "transfer_set": args.transfer_set, "wall_s": {}, "pretrain": {}, "transfer": {},
+               "alpha3": alpha3s, "pre_set": args.pre_set, "transfer_set": args.transfer_set, "wall_s": {}, "pretrain": {}, "transfer": {},
                "run_dirs": {}}
     if path.exists():  # resume: keep the finished stages of the same experiment
         old = json.loads(path.read_text())
-        same = {k: old.get(k) for k in ("family", "seeds", "pre_set")} == {k: results[k] for k in ("family", "seeds", "pre_set")}
-        if not same:
-            p.error(f"{path} holds another experiment (family, seeds or --pre-set differ): give another --out")
+        keys = ("family", "seeds", "alpha3", "pre_set")
+        if {k: old.get(k) for k in keys} != {k: results[k] for k in keys}:
+            p.error(f"{path} holds another experiment (family, seeds, --alpha3 or --pre-set differ): give another --out")
         results = {"run_dirs": {}, **old, "device": results["device"], "jax": results["jax"], "transfer_set": args.transfer_set}
         if old.get("transfer_set") != args.transfer_set:
             results["transfer"] = {}  # another transfer budget: the transfers run again
@@ -121,10 +141,11 @@ def main(argv=None) -> None:
         tmp.write_text(json.dumps(results, indent=1))
         tmp.replace(path)
 
-    # 1. pretraining: ours + noinference in one program (α2 is traced), taskid in another
+    # 1. pretraining: ours + noinference (x the α3 values) in one program (α2, α3 are traced), taskid in another
     pre = {}
-    for stage, name, grid, settings in (("pretrain-ours", f"{fam}-pre", {"alpha2": [alpha2, 0.0], "seed": seeds}, {}),
-                                        ("pretrain-taskid", f"{fam}-pre-taskid", {"seed": seeds}, {"embedding": "taskid"})):
+    for stage, name, grid, settings in (("pretrain-ours", f"{fam}-pre", {"alpha2": [alpha2, 0.0], "alpha3": alpha3s, "seed": seeds}, {}),
+                                        ("pretrain-taskid", f"{fam}-pre-taskid", {"alpha3": alpha3s[:1], "seed": seeds},
+                                         {"embedding": "taskid"})):
         if kept := finished(name):
             pre[name] = kept
             print(f"{name}: kept from {kept}", flush=True)
@@ -151,11 +172,14 @@ def main(argv=None) -> None:
 
     # 2. transfer: the four methods at one budget, each a vmapped sweep over the seeds
     tcfg = from_dict(tr_over, from_dict(read_file(HERE / f"transfer-{fam}.yaml")))
-    n = len(seeds)
-    points = {"ours": (f"{fam}-pre", list(range(n))), "noinference": (f"{fam}-pre", list(range(n, 2 * n))),
-              "taskid": (f"{fam}-pre-taskid", list(range(n))), "scratch": (None, None)}
+
+    points = {"ours": (f"{fam}-pre", {"alpha2": alpha2}), "noinference": (f"{fam}-pre", {"alpha2": 0.0}),
+              "taskid": (f"{fam}-pre-taskid", {}), "scratch": (None, None)}
     for method in methods if "transfer" in stages else []:
-        pre_name, idx = points[method]
+        pre_name, values = points[method]
+        idx = None if pre_name is None else points_where(results["pretrain"].get(pre_name, []), alpha3=alpha3s[0], **values)
+        if idx is not None and pre_name in pre and len(idx) != len(seeds):
+            raise SystemExit(f"{pre_name} holds {len(idx)} points with {values} and α3 = {alpha3s[0]}, not one a seed")
         if method in results["transfer"]:
             print(f"{fam}-transfer-{method}: kept", flush=True)
             continue

@@ -10,13 +10,14 @@
 # The tarball holds the pretrained skills (DIR/skills, networks without replay): unpacked into DIR
 # with fig4-results.json beside it, a later call, on another machine, runs the transfers.
 #
-# Pretraining (ours + noinference as one 6-point program, then taskid): 128 envs a point, batch
+# Pretraining (ours + noinference as one program of 6 points, 12 with two ALPHA3 values; then taskid): 128 envs a point, batch
 # 256 x N=10, 8 updates per env step of all envs (replay ratio 160), capped at PRE_S seconds of
 # wall clock (compile included); taskid then trains for the env steps ours reached. Transfer: every
 # method TR_STEPS env steps (task steps; the default 1,024,000 is whole chunks for the skill methods
 # and scratch alike, since a run rounds its budget up to whole chunks) at 256 envs, 16 updates per learner step (a controller
-# decision of z_period task steps, or one task step for scratch), TR_S seconds as a safety cap. Everything else is the family's experiment files. At the end DIR's
-# fig4-results.json and a tarball of its small logs are copied to $OUT when it is set.
+# decision of z_period task steps, or one task step for scratch), TR_S seconds as a safety cap. Everything else is the family's experiment files.
+# ALPHA3 (e.g. 0.01,0.0001): fig4.py's --alpha3, an α3 axis of the ours/noinference program (the
+# first value is the one taskid and the transfers use). At the end DIR's fig4-results.json and a tarball of its small logs are copied to $OUT when it is set.
 set -euo pipefail
 FAMILY=${1:?family: springwall | lwall | railpush}
 DIR=${2:?output folder (kept between calls)}
@@ -26,11 +27,12 @@ PY=${PY:-python3}
 PRE_S=${PRE_S:-190}
 TR_STEPS=${TR_STEPS:-1024000}  # whole chunks for every method: 4 x (20 x 256 x 50) = 200 x (20 x 256)
 TR_S=${TR_S:-150}
+ALPHA3=${ALPHA3:-}  # empty: the family file's α3 (Table 1's 1e-4)
 STOP_S=${STOP_S:-0}  # > 0: stop fig4.py (SIGINT) after this many seconds; finished stages are kept and copied
 PRE="num_envs=128 batch_size=256 seq_len=10 updates_per_iter=8 chunk_iters=50 eval_every=250000 total_env_steps=20000000 time_limit_s=$PRE_S"
 TR="num_envs=256 batch_size=256 updates_per_iter=16 chunk_iters=20 eval_every=250000 total_env_steps=$TR_STEPS time_limit_s=$TR_S"
 PYTHONUNBUFFERED=1 timeout -s INT "$STOP_S" $PY experiments/repro/fig4.py --family "$FAMILY" --out "$DIR" \
-  --stages "$STAGE" --methods "$METHODS" --pre-set $PRE --transfer-set $TR || echo "fig4.py stopped: exit $?"
+  --stages "$STAGE" --methods "$METHODS" ${ALPHA3:+--alpha3 "$ALPHA3"} --pre-set $PRE --transfer-set $TR || echo "fig4.py stopped: exit $?"
 if [ -n "${OUT:-}" ] && [ -f "$DIR/fig4-results.json" ]; then
   cp "$DIR/fig4-results.json" "$OUT/fig4-results-$FAMILY.json"
   tar czf "$OUT/fig4-logs-$FAMILY.tgz" -C "$DIR" "$FAMILY-logs" $(cd "$DIR" && ls -d skills 2>/dev/null)
