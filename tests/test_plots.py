@@ -119,3 +119,8 @@ def test_torn_last_line_of_a_live_run_is_dropped(tmp_path):
     (tmp_path / "metrics.jsonl").write_text('{"env_steps": 100, "return": [1.0]}\n{"env_steps": 2')
     assert plots.read_records(tmp_path) == [{"env_steps": 100, "return": [1.0]}]
     assert plots.read_records(tmp_path, "eval") == []
+    with pytest.raises(json.JSONDecodeError):  # a finished run's file is read strictly
+        read_jsonl(tmp_path / "metrics.jsonl")
+    (tmp_path / "metrics.jsonl").write_text('{"env_steps": 1\n{"env_steps": 100}\n')
+    with pytest.raises(json.JSONDecodeError):  # only the LAST line may be torn, even in a live run
+        plots.read_records(tmp_path)

@@ -60,9 +60,16 @@ class MetricsWriter:
             csv.DictWriter(f, self._columns, extrasaction="ignore").writerow(flat)
 
 
-def read_jsonl(path: Path) -> list[dict[str, Any]]:
-    with Path(path).open() as f:
-        return [json.loads(line) for line in f if line.strip()]
+def read_jsonl(path: Path, live: bool = False) -> list[dict[str, Any]]:
+    """The records of a JSON-lines file. `live`: the file of a run still writing it, whose last
+    line may be torn (half-written): that line is dropped; a bad line elsewhere still raises."""
+    lines = [ln for ln in Path(path).read_text().splitlines() if ln.strip()]
+    try:
+        return [json.loads(ln) for ln in lines]
+    except json.JSONDecodeError:
+        if not live:
+            raise
+        return [json.loads(ln) for ln in lines[:-1]]
 
 
 def duration(seconds: float) -> str:

@@ -43,6 +43,7 @@ import numpy as np  # noqa: E402
 from skill_mjx import checkpoint, envs  # noqa: E402
 from skill_mjx.evaluation import rollout  # noqa: E402
 from skill_mjx.losses import segments  # noqa: E402
+from skill_mjx.metrics import read_jsonl  # noqa: E402
 from skill_mjx.export import restore_params  # noqa: E402
 from skill_mjx.train import read_run_config  # noqa: E402
 
@@ -61,11 +62,7 @@ def note(msg: str) -> None:
 def read_records(run_dir, name: str = "metrics") -> list[dict]:
     """The records of ``<name>.jsonl`` ([] when absent); a torn last line (live run) is dropped."""
     path = Path(run_dir) / f"{name}.jsonl"
-    lines = [ln for ln in path.read_text().splitlines() if ln.strip()] if path.is_file() else []
-    try:
-        return [json.loads(ln) for ln in lines]
-    except json.JSONDecodeError:
-        return [json.loads(ln) for ln in lines[:-1]]
+    return read_jsonl(path, live=True) if path.is_file() else []
 
 
 def transfer_info(run_dir) -> dict | None:
