@@ -257,3 +257,33 @@ def test_std_bound_setting_reaches_the_policy_and_both_gaussians():
         assert nets.policy.std_bound == kind
         # p(z|t) and q share the spec's bound (losses: spec.make of both networks' outputs)
         np.testing.assert_allclose(nets.spec.make(big).log_std, want, atol=1e-5)
+
+
+def test_alpha3_tuned_toward_the_target_entropy_by_hand():
+    """lr_alpha3 > 0: after one update, α3 · exp(−lr_alpha3 · (H − target · A)) with H that update's
+    `entropy/policy`; a target above H raises α3, one below lowers it; lr_alpha3 = 0 keeps α3."""
+    cfg = Config(**{**TINY, "learning_starts": 4 * TINY["chunk_iters"], "alpha3": 0.05, "lr_alpha3": 0.01})
+    learner = make_train_step(cfg, envs.make(cfg.task), donate=False)
+    hps = jax.tree.map(lambda x: jnp.stack([x] * 3), hparams_from(cfg))
+    hps = hps.replace(target_entropy=jnp.array([10.0, -50.0, 10.0]), lr_alpha3=jnp.array([0.01, 0.01, 0.0]))
+    before = jax.jit(jax.vmap(learner.init))(jnp.stack([jax.random.PRNGKey(0)] * 3), hps)
+    after, m = jax.jit(jax.vmap(learner.step))(before)  # chunk 1: exactly one update
+    np.testing.assert_array_equal(after.updates, [1, 1, 1])
+    A = envs.make(cfg.task).action_size
+    H = np.asarray(m["entropy/policy"], np.float64)
+    expect = 0.05 * np.exp(-0.01 * (H - np.array([10.0, -50.0, 10.0]) * A))
+    expect[2] = 0.05
+    np.testing.assert_allclose(after.hparams.alpha3, expect, rtol=1e-5)
+    np.testing.assert_allclose(m["learner/alpha3"], 0.05, rtol=1e-6)  # the α3 the update used
+    assert after.hparams.alpha3[0] > 0.05 > after.hparams.alpha3[1]
+    with pytest.raises(ConfigError, match="alpha3"):
+        Config(lr_alpha3=0.01, alpha3=0.0)
+
+
+def test_sweep_axes_are_the_learners_traced_settings():
+    import dataclasses
+
+    from skill_mjx.losses import HParams
+    from skill_mjx.sweep import TRACED
+
+    assert set(TRACED) == {f.name for f in dataclasses.fields(HParams)} | {"seed"}

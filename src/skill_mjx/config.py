@@ -53,6 +53,8 @@ class Config:
     alpha1: float = 1e-4
     alpha2: float = 1e-5
     alpha3: float = 1e-4
+    lr_alpha3: float = 0.0  # > 0: α3 tuned toward target_entropy (SAC's rule; learner.alpha3_step); 0 = fixed
+    target_entropy: float = -1.0  # nats per action dimension: the target H[π] is this times the action size
     # optimisation — traced, sweepable
     lr_policy: float = 1e-4
     lr_q: float = 1e-4
@@ -105,9 +107,10 @@ _POSITIVE = (
     "total_env_steps", "latent_dim", "temperature", "num_envs", "replay_capacity", "batch_size", "seq_len",
     "updates_per_iter", "chunk_iters", "target_period", "eval_episodes", "eval_samples", "checkpoint_keep", "lr_policy", "lr_q", "lr_inference",
 )
-_NON_NEGATIVE = ("devices", "checkpoint_every", "eval_every", "z_period", "episode_length", "history", "learning_starts", "alpha1", "alpha2", "alpha3", "max_grad_norm", "seed", "lr_embedding", "lr_embedding_switch", "time_limit_s")
+_NON_NEGATIVE = ("devices", "checkpoint_every", "eval_every", "z_period", "episode_length", "history", "learning_starts", "alpha1", "alpha2", "alpha3", "max_grad_norm", "seed", "lr_embedding", "lr_embedding_switch", "time_limit_s", "lr_alpha3")
 
 
+ALPHA3_RANGE = (1e-8, 10.0)  # where a tuned α3 (lr_alpha3 > 0) is kept (learner.alpha3_step)
 _INT_LIMIT = 2**31  # ints end up as int32 on the device (and seed in PRNGKey)
 
 
@@ -143,6 +146,9 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"retrace_lambda must be in [0, 1], got {cfg.retrace_lambda}")
     if not 0.0 < cfg.tau <= 1.0:
         raise ConfigError(f"tau must be in (0, 1], got {cfg.tau}")
+    if cfg.lr_alpha3 > 0 and not ALPHA3_RANGE[0] <= cfg.alpha3 <= ALPHA3_RANGE[1]:
+        raise ConfigError(f"lr_alpha3 > 0 tunes α3 from its start value, which must be in "
+                          f"[{ALPHA3_RANGE[0]:g}, {ALPHA3_RANGE[1]:g}], got alpha3={cfg.alpha3}")
     for name in ("policy_hidden", "q_hidden", "inference_hidden"):
         if not getattr(cfg, name) or any(h <= 0 for h in getattr(cfg, name)):
             raise ConfigError(f"{name} must be a non-empty list of positive sizes, got {list(getattr(cfg, name))}")

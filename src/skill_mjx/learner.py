@@ -20,7 +20,7 @@ from flax import struct
 from jax.flatten_util import ravel_pytree
 
 from skill_mjx import networks as nw
-from skill_mjx.config import Config, ConfigError
+from skill_mjx.config import ALPHA3_RANGE, Config, ConfigError
 from skill_mjx.embeddings import EmbeddingSpec
 from skill_mjx.envs import State, VmapEnv, wrap
 from skill_mjx.losses import HParams, Networks, Params, make_loss
@@ -56,7 +56,18 @@ def hparams_from(config: Config) -> HParams:
         alpha1=f(config.alpha1), alpha2=f(config.alpha2), alpha3=f(config.alpha3),
         lr_policy=f(config.lr_policy), lr_q=f(config.lr_q), lr_inference=f(config.lr_inference),
         lr_embedding=f(config.lr_embedding), lr_embedding_switch=f(config.lr_embedding_switch), tau=f(config.tau),
+        lr_alpha3=f(config.lr_alpha3), target_entropy=f(config.target_entropy),
     )
+
+
+def alpha3_step(hp: HParams, entropy: jax.Array, action_size: int) -> jax.Array:
+    """α3 after one update of SAC's temperature rule (Haarnoja et al. 2018, "SAC and applications",
+    Eq. 18): gradient descent on log α3 of J = α3 · (H[π] − H̄), H̄ = target_entropy · action_size,
+    with H[π] the update's estimate (`entropy/policy`): log α3 ← log α3 − lr_alpha3 · (H[π] − H̄).
+    Too little entropy raises α3, too much lowers it; lr_alpha3 = 0 leaves α3 as it is."""
+    gap = entropy - hp.target_entropy * action_size
+    tuned = jnp.clip(hp.alpha3 * jnp.exp(-hp.lr_alpha3 * gap), *ALPHA3_RANGE)
+    return jnp.where(hp.lr_alpha3 > 0, tuned, hp.alpha3)
 
 
 def make_networks(config: Config, env) -> Networks:
@@ -235,8 +246,9 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
         else:
             copy = ok & (updates % config.target_period == 0)
             target = jax.tree.map(lambda t, q: jnp.where(copy, q, t), ts.target_q, new_params.q)
-        metrics = dict(metrics, **{"learner/skipped_updates": 1.0 - finite.astype(jnp.float32)})
-        return ts.replace(params=new_params, opt_state=new_opt, target_q=target, updates=updates), metrics
+        metrics = dict(metrics, **{"learner/skipped_updates": 1.0 - finite.astype(jnp.float32), "learner/alpha3": hp.alpha3})
+        hp = hp.replace(alpha3=jnp.where(ok, alpha3_step(hp, metrics["entropy/policy"], env.action_size), hp.alpha3))
+        return ts.replace(params=new_params, opt_state=new_opt, target_q=target, updates=updates, hparams=hp), metrics
 
     def updates_block(ts: TrainState, key: jax.Array, ready=True):
         keys = jax.random.split(key, config.updates_per_iter)
