@@ -12,7 +12,7 @@ replay_capacity: 100000
 gamma: 0.99
 alpha1: 1.0e-4
 alpha2: 0.0
-alpha3: 1.0e-4
+alpha3: 0.01  # Table 1: 1e-4, at which π's std collapsed on springwall (docs/results.md §4b–c; README "Arm α3")
 lr_policy: 1.0e-4
 lr_q: 1.0e-4
 lr_inference: 1.0e-4

@@ -66,6 +66,7 @@ def test_sweep_over_traced_hparams_is_one_program():
     assert m["loss/critic"].shape == (4,)
     np.testing.assert_array_equal(states.opt_state.count, states.updates)  # one Adam step per update, per point
     assert sweep_step._cache_size() == 1
+    np.testing.assert_array_equal(states.hparams.alpha3, hps.alpha3)  # lr_alpha3 = 0: α3 stays as set
     p0, p3 = (jax.tree.map(lambda x, i=i: x[i], states.params.policy) for i in (0, 3))
     assert not all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(p0), jax.tree.leaves(p3)))
 
@@ -261,21 +262,18 @@ def test_std_bound_setting_reaches_the_policy_and_both_gaussians():
 
 def test_alpha3_tuned_toward_the_target_entropy_by_hand():
     """lr_alpha3 > 0: after one update, α3 · exp(−lr_alpha3 · (H − target · A)) with H that update's
-    `entropy/policy`; a target above H raises α3, one below lowers it; lr_alpha3 = 0 keeps α3."""
-    cfg = Config(**{**TINY, "learning_starts": 4 * TINY["chunk_iters"], "alpha3": 0.05, "lr_alpha3": 0.01})
-    learner = make_train_step(cfg, envs.make(cfg.task), donate=False)
-    hps = jax.tree.map(lambda x: jnp.stack([x] * 3), hparams_from(cfg))
-    hps = hps.replace(target_entropy=jnp.array([10.0, -50.0, 10.0]), lr_alpha3=jnp.array([0.01, 0.01, 0.0]))
-    before = jax.jit(jax.vmap(learner.init))(jnp.stack([jax.random.PRNGKey(0)] * 3), hps)
-    after, m = jax.jit(jax.vmap(learner.step))(before)  # chunk 1: exactly one update
-    np.testing.assert_array_equal(after.updates, [1, 1, 1])
-    A = envs.make(cfg.task).action_size
-    H = np.asarray(m["entropy/policy"], np.float64)
-    expect = 0.05 * np.exp(-0.01 * (H - np.array([10.0, -50.0, 10.0]) * A))
-    expect[2] = 0.05
-    np.testing.assert_allclose(after.hparams.alpha3, expect, rtol=1e-5)
-    np.testing.assert_allclose(m["learner/alpha3"], 0.05, rtol=1e-6)  # the α3 the update used
-    assert after.hparams.alpha3[0] > 0.05 > after.hparams.alpha3[1]
+    `entropy/policy`; a target above H raises α3, one below lowers it."""
+    A = envs.make(TINY["task"]).action_size
+    for target, lr in ((10.0, 0.01), (-50.0, 0.01)):  # lr_alpha3 = 0 (fixed α3): the sweep test above
+        cfg = Config(**{**TINY, "learning_starts": 4 * TINY["chunk_iters"], "alpha3": 0.05, "lr_alpha3": lr,
+                        "target_entropy": target})
+        learner = make_train_step(cfg, envs.make(cfg.task), donate=False)
+        after, m = learner.step(learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))  # chunk 1: one update
+        assert int(after.updates) == 1
+        H = float(m["entropy/policy"])
+        assert float(after.hparams.alpha3) == pytest.approx(0.05 * np.exp(-lr * (H - target * A)), rel=1e-5)
+        assert float(m["learner/alpha3"]) == pytest.approx(0.05)  # the α3 the update used
+        assert (float(after.hparams.alpha3) > 0.05) == (target * A > H)
     with pytest.raises(ConfigError, match="alpha3"):
         Config(lr_alpha3=0.01, alpha3=0.0)
 

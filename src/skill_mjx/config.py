@@ -53,8 +53,8 @@ class Config:
     alpha1: float = 1e-4
     alpha2: float = 1e-5
     alpha3: float = 1e-4
-    lr_alpha3: float = 0.0  # > 0: α3 tuned toward target_entropy (SAC's rule; learner.alpha3_step); 0 = fixed
-    target_entropy: float = -1.0  # nats per action dimension: the target H[π] is this times the action size
+    lr_alpha3: float = 0.0  # > 0: α3 tuned toward target_entropy (SAC's rule; learner.alpha3_step); 0 = fixed. Static
+    target_entropy: float = -1.0  # nats per action dimension: the target H[π] is this times the action size. Static
     # optimisation — traced, sweepable
     lr_policy: float = 1e-4
     lr_q: float = 1e-4

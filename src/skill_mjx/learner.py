@@ -56,18 +56,15 @@ def hparams_from(config: Config) -> HParams:
         alpha1=f(config.alpha1), alpha2=f(config.alpha2), alpha3=f(config.alpha3),
         lr_policy=f(config.lr_policy), lr_q=f(config.lr_q), lr_inference=f(config.lr_inference),
         lr_embedding=f(config.lr_embedding), lr_embedding_switch=f(config.lr_embedding_switch), tau=f(config.tau),
-        lr_alpha3=f(config.lr_alpha3), target_entropy=f(config.target_entropy),
     )
 
 
-def alpha3_step(hp: HParams, entropy: jax.Array, action_size: int) -> jax.Array:
+def alpha3_step(alpha3: jax.Array, entropy: jax.Array, lr: float, target: float) -> jax.Array:
     """α3 after one update of SAC's temperature rule (Haarnoja et al. 2018, "SAC and applications",
-    Eq. 18): gradient descent on log α3 of J = α3 · (H[π] − H̄), H̄ = target_entropy · action_size,
-    with H[π] the update's estimate (`entropy/policy`): log α3 ← log α3 − lr_alpha3 · (H[π] − H̄).
-    Too little entropy raises α3, too much lowers it; lr_alpha3 = 0 leaves α3 as it is."""
-    gap = entropy - hp.target_entropy * action_size
-    tuned = jnp.clip(hp.alpha3 * jnp.exp(-hp.lr_alpha3 * gap), *ALPHA3_RANGE)
-    return jnp.where(hp.lr_alpha3 > 0, tuned, hp.alpha3)
+    Eq. 18): a gradient step on log α3 of J = α3 · (H[π] − H̄), H̄ = `target` (nats), H[π] the
+    update's estimate (`entropy/policy`): log α3 ← log α3 − lr · (H[π] − H̄), kept in
+    config.ALPHA3_RANGE. Too little entropy raises α3, too much lowers it."""
+    return jnp.clip(alpha3 * jnp.exp(-lr * (entropy - target)), *ALPHA3_RANGE)
 
 
 def make_networks(config: Config, env) -> Networks:
@@ -192,6 +189,7 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
     loss_fn = make_loss(nets)
     E, T, d = config.num_envs, env.num_tasks, nets.z_dim
     min_rows = max(replay.window, -(-config.learning_starts // E))
+    target_entropy = config.target_entropy * env.action_size  # H̄ of the tuned α3 (lr_alpha3 > 0), nats
 
     def init(key: jax.Array, hp: HParams, shard: jax.Array | None = None) -> TrainState:
         """shard: this shard's index; its envs and RNG stream differ, its networks do not."""
@@ -247,7 +245,9 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
             copy = ok & (updates % config.target_period == 0)
             target = jax.tree.map(lambda t, q: jnp.where(copy, q, t), ts.target_q, new_params.q)
         metrics = dict(metrics, **{"learner/skipped_updates": 1.0 - finite.astype(jnp.float32), "learner/alpha3": hp.alpha3})
-        hp = hp.replace(alpha3=jnp.where(ok, alpha3_step(hp, metrics["entropy/policy"], env.action_size), hp.alpha3))
+        if config.lr_alpha3 > 0:  # α3 lives in the state's hparams: a resumed run goes on from the tuned value
+            tuned = alpha3_step(hp.alpha3, metrics["entropy/policy"], config.lr_alpha3, target_entropy)
+            hp = hp.replace(alpha3=jnp.where(ok, tuned, hp.alpha3))
         return ts.replace(params=new_params, opt_state=new_opt, target_q=target, updates=updates, hparams=hp), metrics
 
     def updates_block(ts: TrainState, key: jax.Array, ready=True):

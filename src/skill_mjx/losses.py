@@ -47,8 +47,6 @@ class HParams:
     lr_embedding: jax.Array  # 0 = lr_policy
     lr_embedding_switch: jax.Array  # updates at lr_policy before lr_embedding applies (a fast-then-slow schedule)
     tau: jax.Array  # Polyak rate of the target Q
-    lr_alpha3: jax.Array = 0.0  # step of log α3 toward the target entropy per update; 0 = α3 fixed (Table 1)
-    target_entropy: jax.Array = -1.0  # target H[π] in nats per action dimension (with lr_alpha3 > 0)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -37,7 +37,7 @@ from skill_mjx.learner import hparams_from, make_train_step
 from skill_mjx.metrics import MetricsWriter, to_python
 from skill_mjx.train import make_run_dir, out_of_time, per_task, write_run_config
 
-TRACED = ("alpha1", "alpha2", "alpha3", "lr_policy", "lr_q", "lr_inference", "lr_embedding", "lr_embedding_switch", "tau", "lr_alpha3", "target_entropy", "seed")
+TRACED = ("alpha1", "alpha2", "alpha3", "lr_policy", "lr_q", "lr_inference", "lr_embedding", "lr_embedding_switch", "tau", "seed")
 
 
 def load_sweep(path: str | Path, grid: dict | None = None):
