@@ -42,6 +42,11 @@ def test_curves_table_picks_the_first_record_at_or_after_each_step(tmp_path):
     assert len(rows) == 4  # 300: past the last record, no row
     with pytest.raises(SystemExit, match="metrics.jsonl"):
         curves.table([tmp_path / "missing"], ["q/online"], [0])
+    # the plot's one number a record: a task list's mean (unfinished tasks left out), KL(0 || 1)
+    assert curves.scalar([3.0, 4.0]) == 3.5 and curves.scalar([None, 2.0]) == 2.0
+    assert curves.scalar([[0.0, 0.25], [0.5, 0.0]]) == 0.25 and curves.scalar(None) is None
+    out = curves.plot([run], ["embedding/entropy", "q/online"], ["a"], tmp_path / "c.png")
+    assert out.stat().st_size > 0
 
 
 def test_fig4_picks_each_methods_points_from_the_alpha3_grid(tmp_path):

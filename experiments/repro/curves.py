@@ -2,12 +2,14 @@
 """Print chosen metrics of one or more runs side by side at matched env steps, as a markdown table.
 
     python experiments/repro/curves.py RUN [RUN ...] [--keys embedding/entropy entropy/policy ...]
-                                       [--steps 20000,40000,80000]
+                                       [--steps 20000,40000,80000] [--plot OUT.png] [--labels A,B]
 
 Reads each run's ``metrics.jsonl`` (one record per compiled chunk) and, for every step in
 ``--steps``, the first record at or after it. A per-task metric (a list) prints as its values
-joined by " / "; ``embedding/kl`` prints the KL between tasks 0 and 1. docs/results.md §4b
-was made with it.
+joined by " / "; ``embedding/kl`` prints the KL between tasks 0 and 1. ``--plot`` also draws
+every key over env steps, one panel a key, one line a run (a per-task metric: the mean over its
+tasks; records without the key, such as chunks with no finished episode for ``return``, and,
+for the learner's keys, those before the first update, are skipped). docs/results.md §4b–c were made with it.
 """
 
 from __future__ import annotations
@@ -49,13 +51,54 @@ def table(runs: list[Path], keys: list[str], steps: list[int]) -> str:
     return "\n".join(rows)
 
 
+def scalar(value) -> float | None:
+    """A record's value as one number: a per-task list's mean, a task matrix's KL(0 ‖ 1)."""
+    if value is None:
+        return None
+    if isinstance(value, list):
+        if value and isinstance(value[0], list):
+            return value[0][1] if len(value) > 1 else None
+        vals = [v for v in value if v is not None]
+        return sum(vals) / len(vals) if vals else None
+    return float(value)
+
+
+def plot(runs: list[Path], keys: list[str], labels: list[str], out: Path) -> Path:
+    from skill_mjx.plots import plt, save_figure
+
+    fig, axes = plt.subplots(1, len(keys), figsize=(3.2 * len(keys), 2.8), squeeze=False)
+    for i, (run, label) in enumerate(zip(runs, labels)):
+        recs = records(run)
+        for ax, key in zip(axes[0], keys):
+            acted = key in ("return", "success")  # the others are learner values: none before the first update
+            pts = [(r["env_steps"] / 1e3, v) for r in recs
+                   if (acted or r.get("updates", 1) > 0) and (v := scalar(r.get(key))) is not None]
+            if pts:
+                ax.plot(*zip(*pts), lw=0.9, color=f"C{i}", label=label)
+    for ax, key in zip(axes[0], keys):
+        ax.set_title(key + (" (0 ‖ 1)" if key == "embedding/kl" else ""), fontsize=8)
+        ax.set_xlabel("env steps (k)", fontsize=7)
+        ax.tick_params(labelsize=6)
+        if key == "embedding/kl":
+            ax.set_yscale("symlog", linthresh=1.0)
+    axes[0, 0].legend(fontsize=6)
+    return save_figure(fig, out, dpi=110)
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("runs", nargs="+", type=Path)
     p.add_argument("--keys", nargs="+", default=list(DEFAULT_KEYS))
     p.add_argument("--steps", default="20000,40000,60000,80000,110000")
+    p.add_argument("--plot", type=Path, help="also draw the keys over env steps into this PNG")
+    p.add_argument("--labels", help="comma-separated legend names of the runs (default: their folder names)")
     a = p.parse_args(argv)
+    labels = a.labels.split(",") if a.labels else [r.name for r in a.runs]
+    if len(labels) != len(a.runs):
+        p.error(f"--labels names {len(labels)} runs, {len(a.runs)} were given")
     print(table(a.runs, a.keys, [int(s) for s in a.steps.split(",") if s]))
+    if a.plot:
+        print(f"wrote {plot(a.runs, a.keys, labels, a.plot)}")
 
 
 if __name__ == "__main__":
