@@ -42,11 +42,20 @@ def test_curves_table_picks_the_first_record_at_or_after_each_step(tmp_path):
     assert len(rows) == 4  # 300: past the last record, no row
     with pytest.raises(SystemExit, match="metrics.jsonl"):
         curves.table([tmp_path / "missing"], ["q/online"], [0])
-    # the plot's one number a record: a task list's mean (unfinished tasks left out), KL(0 || 1)
-    assert curves.scalar([3.0, 4.0]) == 3.5 and curves.scalar([None, 2.0]) == 2.0
-    assert curves.scalar([[0.0, 0.25], [0.5, 0.0]]) == 0.25 and curves.scalar(None) is None
-    out = curves.plot([run], ["embedding/entropy", "q/online"], ["a"], tmp_path / "c.png")
-    assert out.stat().st_size > 0
+    # what the plot draws: a task list's mean over the tasks with a value, KL(0 || 1), and learner
+    # keys only from chunks that learned (ready_frac > 0); `return` from every chunk with an episode
+    plotted = [{"env_steps": 100, "learner/ready_frac": 0.0, "return": [1.0, None], "q/online": 0.0,
+                "embedding/kl": [[0.0, 0.5], [0.5, 0.0]]},
+               {"env_steps": 200, "learner/ready_frac": 0.5, "return": [None, None], "q/online": 1.5,
+                "embedding/kl": [[0.0, 0.25], [0.75, 0.0]]},
+               {"env_steps": 300, "learner/ready_frac": 1.0, "return": [3.0, 4.0], "q/online": 2.5,
+                "embedding/kl": [[0.0, 0.125], [0.5, 0.0]]}]
+    for key, steps, values in (("return", [100, 300], [1.0, 3.5]), ("q/online", [200, 300], [1.5, 2.5]),
+                               ("embedding/kl", [200, 300], [0.25, 0.125])):
+        x, y = curves.curve(plotted, key)
+        assert x.tolist() == steps and y.tolist() == values, key
+    assert [len(v) for v in curves.curve(plotted, "learner/alpha3")] == [0, 0]  # a key no record has
+    assert curves.plot([run], ["embedding/entropy", "q/online"], ["a"], tmp_path / "c.png").stat().st_size > 0
 
 
 def test_fig4_picks_each_methods_points_from_the_alpha3_grid(tmp_path):

@@ -9,7 +9,7 @@ Reads each run's ``metrics.jsonl`` (one record per compiled chunk) and, for ever
 joined by " / "; ``embedding/kl`` prints the KL between tasks 0 and 1. ``--plot`` also draws
 every key over env steps, one panel a key, one line a run (a per-task metric: the mean over its
 tasks; records without the key, such as chunks with no finished episode for ``return``, and,
-for the learner's keys, those before the first update, are skipped). docs/results.md §4b–c were made with it.
+for the learner's keys, chunks that did not learn, are skipped). docs/results.md §4b–c were made with it.
 """
 
 from __future__ import annotations
@@ -17,7 +17,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from skill_mjx.plots import read_records
+import numpy as np
+
+from skill_mjx.plots import kl_series, read_records, series
 
 DEFAULT_KEYS = ("embedding/entropy", "embedding/kl", "entropy/policy", "trace/c_mean", "q/online")
 
@@ -51,16 +53,18 @@ def table(runs: list[Path], keys: list[str], steps: list[int]) -> str:
     return "\n".join(rows)
 
 
-def scalar(value) -> float | None:
-    """A record's value as one number: a per-task list's mean, a task matrix's KL(0 ‖ 1)."""
-    if value is None:
-        return None
-    if isinstance(value, list):
-        if value and isinstance(value[0], list):
-            return value[0][1] if len(value) > 1 else None
-        vals = [v for v in value if v is not None]
-        return sum(vals) / len(vals) if vals else None
-    return float(value)
+def curve(recs: list[dict], key: str) -> tuple[np.ndarray, np.ndarray]:
+    """(env steps, values) of one key as `plot` draws it: a per-task metric's mean over the tasks
+    that have a value (`plots.series`), ``embedding/kl`` as KL(0 ‖ 1) (`plots.kl_series`); the
+    learner's keys only from chunks that learned (``learner/ready_frac`` > 0)."""
+    if key not in ("return", "success"):
+        recs = [r for r in recs if r.get("learner/ready_frac", 1.0) > 0]
+    if key == "embedding/kl":
+        steps, kl = kl_series(recs)
+        return (steps, kl[:, 1]) if kl.shape[1] > 1 else (steps[:0], steps[:0])
+    steps, vals = series(recs, key)
+    keep = ~np.all(np.isnan(vals), axis=1)
+    return steps[keep], np.nanmean(vals[keep], axis=1)
 
 
 def plot(runs: list[Path], keys: list[str], labels: list[str], out: Path) -> Path:
@@ -70,11 +74,9 @@ def plot(runs: list[Path], keys: list[str], labels: list[str], out: Path) -> Pat
     for i, (run, label) in enumerate(zip(runs, labels)):
         recs = records(run)
         for ax, key in zip(axes[0], keys):
-            acted = key in ("return", "success")  # the others are learner values: none before the first update
-            pts = [(r["env_steps"] / 1e3, v) for r in recs
-                   if (acted or r.get("updates", 1) > 0) and (v := scalar(r.get(key))) is not None]
-            if pts:
-                ax.plot(*zip(*pts), lw=0.9, color=f"C{i}", label=label)
+            steps, values = curve(recs, key)
+            if len(steps):
+                ax.plot(steps / 1e3, values, lw=0.9, color=f"C{i}", label=label)
     for ax, key in zip(axes[0], keys):
         ax.set_title(key + (" (0 ‖ 1)" if key == "embedding/kl" else ""), fontsize=8)
         ax.set_xlabel("env steps (k)", fontsize=7)

@@ -101,7 +101,7 @@ def series(records: list[dict], key: str) -> tuple[np.ndarray, np.ndarray]:
     rows = [r for r in records if key in r]
     steps = np.asarray([r["env_steps"] for r in rows], float)
     vals = np.asarray([[np.nan if v is None else v for v in np.atleast_1d(r[key])] for r in rows], float)
-    return steps, vals.reshape(len(rows), -1)
+    return steps, vals.reshape(len(rows), -1) if rows else np.zeros((0, 0))
 
 
 def kl_series(records: list[dict], ref: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -109,7 +109,7 @@ def kl_series(records: list[dict], ref: int = 0) -> tuple[np.ndarray, np.ndarray
     rows = [r for r in records if "embedding/kl" in r]
     steps = np.asarray([r["env_steps"] for r in rows], float)
     kl = np.asarray([r["embedding/kl"][ref] for r in rows], float)
-    return steps, kl.reshape(len(rows), -1)
+    return steps, kl.reshape(len(rows), -1) if rows else np.zeros((0, 0))
 
 
 def aggregate(curves: list[tuple[np.ndarray, np.ndarray]]):
