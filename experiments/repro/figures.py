@@ -163,16 +163,20 @@ def fig4_pretraining(results: dict, logs: Path, out: Path, tag: str) -> Path:
 
     fam = results["family"]
     alpha3s = results.get("alpha3") or []  # fig4.py --alpha3: one line style per α3 value when several
-    style = lambda p: ("-", "--", ":", "-.")[alpha3s.index(p["alpha3"]) % 4] if len(alpha3s) > 1 else "-"  # noqa: E731
-    groups: dict[tuple[str, str], list[tuple[str, int]]] = {}
+    styles = ("-", "--", ":", "-.")
+    groups: dict[tuple[str, float | None], list[tuple[str, int]]] = {}  # (method, its α3 when several)
     for name, summary in results["pretrain"].items():
         for i, s in enumerate(summary):
             method = "taskid" if name.endswith("-taskid") else ("ours" if s["point"].get("alpha2", 0) > 0 else "noinference")
-            groups.setdefault((method, style(s["point"])), []).append((name, i))
+            a3 = s["point"]["alpha3"] if len(alpha3s) > 1 and method != "taskid" else None
+            groups.setdefault((method, a3), []).append((name, i))
+    style = lambda a3: "-" if a3 is None else styles[alpha3s.index(a3) % len(styles)]  # noqa: E731
+    order = lambda g: (METHOD_ORDER.index(g[0]), -1 if g[1] is None else alpha3s.index(g[1]))  # noqa: E731
     tasks = len(next(iter(results["pretrain"].values()))[0]["success"])
     fig, axes = plt.subplots(2, tasks, figsize=(3.0 * tasks, 4.6), squeeze=False)
-    for (method, ls), members in sorted(groups.items(), key=lambda g: METHOD_ORDER.index(g[0][0])):
-        for name, i in members:
+    for method, a3 in sorted(groups, key=order):
+        ls = style(a3)
+        for name, i in groups[method, a3]:
             m, ev = read_jsonl(logs / f"{name}-{i}-metrics.jsonl"), read_jsonl(logs / f"{name}-{i}-eval.jsonl")
             for t in range(tasks):
                 pts = [(r["env_steps"] / 1e6, r["return"][t]) for r in m if r["return"][t] is not None]
@@ -184,16 +188,15 @@ def fig4_pretraining(results: dict, logs: Path, out: Path, tag: str) -> Path:
                 axes[1, t].plot([r["env_steps"] / 1e6 for r in ev], [r["success"][t] for r in ev], lw=0.8, ls=ls,
                                 marker=".", color=METHOD_COLOURS[method], alpha=0.8)
     for t in range(tasks):
-        axes[1, t].set_title(f"task {t}: eval success", fontsize=7)
         axes[0, t].set_title(f"{fam} pretraining task {t}: return", fontsize=7)
+        axes[1, t].set_title(f"task {t}: eval success", fontsize=7)
         axes[1, t].set_xlabel("env steps a point (M)", fontsize=7)
         axes[1, t].set_ylim(-0.03, 1.03)
         for ax in axes[:, t]:
             ax.tick_params(labelsize=6)
-    a3_of = {style({"alpha3": a}): a for a in alpha3s} if len(alpha3s) > 1 else {}
-    handles = [plt.Line2D([], [], color=METHOD_COLOURS[m], ls=ls,
-                          label=f"{m}{f' α3={a3_of[ls]:g}' if ls in a3_of and m != 'taskid' else ''} ({len(groups[m, ls])} seeds)")
-               for m in METHOD_ORDER for ls in ("-", "--", ":", "-.") if (m, ls) in groups]
+    handles = [plt.Line2D([], [], color=METHOD_COLOURS[m], ls=style(a3),
+                          label=f"{m}{'' if a3 is None else f' α3={a3:g}'} ({len(groups[m, a3])} seeds)")
+               for m, a3 in sorted(groups, key=order)]
     axes[0, 0].legend(handles=handles, fontsize=6)
     fig.suptitle(f"{fam} pretraining ({results['device']})", fontsize=8)
     return save_figure(fig, out / f"fig4-{fam}-pretraining-{tag}.png", dpi=110)

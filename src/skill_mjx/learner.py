@@ -244,8 +244,9 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
         else:
             copy = ok & (updates % config.target_period == 0)
             target = jax.tree.map(lambda t, q: jnp.where(copy, q, t), ts.target_q, new_params.q)
-        metrics = dict(metrics, **{"learner/skipped_updates": 1.0 - finite.astype(jnp.float32), "learner/alpha3": hp.alpha3})
+        metrics = dict(metrics, **{"learner/skipped_updates": 1.0 - finite.astype(jnp.float32)})
         if config.lr_alpha3 > 0:  # α3 lives in the state's hparams: a resumed run goes on from the tuned value
+            metrics["learner/alpha3"] = hp.alpha3  # the value this update used (a fixed α3 is the config's)
             tuned = alpha3_step(hp.alpha3, metrics["entropy/policy"], config.lr_alpha3, target_entropy)
             hp = hp.replace(alpha3=jnp.where(ok, tuned, hp.alpha3))
         return ts.replace(params=new_params, opt_state=new_opt, target_q=target, updates=updates, hparams=hp), metrics
