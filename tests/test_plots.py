@@ -124,3 +124,27 @@ def test_torn_last_line_of_a_live_run_is_dropped(tmp_path):
     (tmp_path / "metrics.jsonl").write_text('{"env_steps": 1\n{"env_steps": 100}\n')
     with pytest.raises(json.JSONDecodeError):  # only the LAST line may be torn, even in a live run
         plots.read_records(tmp_path)
+
+
+def test_block_goal_summary_by_hand():
+    """Two tasks × two rollouts of 3 steps; distances and lifts set by hand (block 21:24, goal 31:34)."""
+    obs = np.zeros((4, 3, 34))
+    obs[:, :, 31:34] = [0.5, 0.0, 0.025]  # goal on the floor
+    obs[:, :, 21:24] = [0.5, 0.0, 0.025]
+    # task 0: distances 0.3 → 0.1 → 0.2 and 0.4 → 0.3 → 0.25; the second lifts 3 cm at step 1
+    obs[0, :, 21] += [0.3, 0.1, 0.2]
+    obs[1, :, 21] += [0.4, 0.3, 0.25]
+    obs[1, 1, 23] += 0.03
+    # task 1: distances along y 0.2 → 0.2 → 0.2 and 0.1 → 0.04 → 0.06 (a 1 cm rise is not a lift)
+    obs[2, :, 22] += [0.2, 0.2, 0.2]
+    obs[3, :, 22] += [0.1, 0.04, 0.06]
+    obs[3, 2, 23] += 0.01
+    obs[3, 2, 33] += 0.01  # goal rises with it: the distance stays 0.06
+    rows = plots.block_goal_summary(obs, np.array([0, 0, 1, 1]), ("push", "lift"))
+    assert [r["task"] for r in rows] == ["push", "lift"] and [r["rollouts"] for r in rows] == [2, 2]
+    np.testing.assert_allclose([rows[0][k] for k in ("start", "closest", "end")], [0.35, 0.175, 0.225])
+    np.testing.assert_allclose([rows[1][k] for k in ("start", "closest", "end")], [0.15, 0.12, 0.13])
+    # moved (largest distance from the start): task 0 by 0.2 and 0.15 (x; the lift's step is √(0.1² + 0.03²)),
+    # task 1 by 0 and 0.06 (y at step 1; step 2 is √(0.04² + 0.01²))
+    np.testing.assert_allclose([r["moved"] for r in rows], [0.175, 0.03])
+    assert [r["lifted"] for r in rows] == [1, 0]

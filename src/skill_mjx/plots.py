@@ -9,7 +9,10 @@ Per run (PNGs in ``DIR/plots/`` unless ``--out`` is given):
 * ``trajectories.png`` (Fig. 2 left/middle, Fig. 3 right, Fig. 5 bottom):
   for each task, N embeddings z ~ p(z|t) from the final checkpoint, one
   episode each with the mean action and z held; the point mass's (x, y)
-  path with its task's goal discs, or the block's (x, y) path on arm tasks;
+  path with its task's goal discs, or the block's (x, y) path on arm tasks
+  (where a printed line per task also says how near the block came to its
+  goal: start, closest and final distance, how far it moved from its start,
+  and how many rollouts lifted it);
 * ``kl.png`` (Fig. 2 right): KL(p(z|t_1) || p(z|t_j)), j ≠ 1, over env steps
   from metrics.jsonl's ``embedding/kl``, and the final T×T matrix;
 * ``inference_error.png`` (Fig. 5 top): |E q(z|a, s^H) − z| per step along
@@ -49,6 +52,7 @@ from skill_mjx.train import read_run_config  # noqa: E402
 
 BLOCK_XY = slice(21, 23)  # arm observation: block position x, y (z at 23)
 BLOCK_Z, GOAL_XY = 23, slice(31, 33)
+BLOCK, GOAL = slice(21, 24), slice(31, 34)  # block and goal positions (x, y, z)
 LIFT_HEIGHT = 0.02  # m above the block's start height that counts as lifted (dots in Fig. 3)
 
 
@@ -187,9 +191,35 @@ def _errors(nets, params, norm, obs, action, z):
     return jax.vmap(one)(obs, action, z)
 
 
+def is_arm_obs(env, obs: np.ndarray) -> bool:
+    return hasattr(env, "family_name") and obs.shape[-1] == 34
+
+
+def block_goal_summary(obs: np.ndarray, task: np.ndarray, names) -> list[dict]:
+    """Per task, how near the block came to its goal in the rollouts (arm observations).
+
+    The distance is |block − goal| in m, as the tasks' ``goal_distance``; per task the medians
+    over its rollouts of the distance at the start, the closest along the episode and at the
+    end, and of how far the block got from where it started (``moved``, the largest distance
+    from its start position); and how many rollouts lifted it (``LIFT_HEIGHT`` above its start
+    at some step).
+    """
+    dist = np.linalg.norm(obs[..., BLOCK] - obs[..., GOAL], axis=-1)  # [n, L+1]
+    moved = np.linalg.norm(obs[..., BLOCK] - obs[:, :1, BLOCK], axis=-1).max(-1)
+    lifted = (obs[..., BLOCK_Z] > obs[:, :1, BLOCK_Z] + LIFT_HEIGHT).any(-1)
+    rows = []
+    for t in np.unique(task):
+        m = task == t
+        rows.append({"task": names[t] if names is not None else int(t), "rollouts": int(m.sum()),
+                     "start": float(np.median(dist[m, 0])), "closest": float(np.median(dist[m].min(-1))),
+                     "end": float(np.median(dist[m, -1])), "moved": float(np.median(moved[m])),
+                     "lifted": int(lifted[m].sum())})
+    return rows
+
+
 def plane_paths(env, obs: np.ndarray):
     """(x, y) paths [n, L+1, 2] in the plane and lifted mask [n, L+1] (None if not an arm task)."""
-    if hasattr(env, "family_name") and obs.shape[-1] == 34:
+    if is_arm_obs(env, obs):
         lifted = obs[..., BLOCK_Z] > obs[:, :1, BLOCK_Z] + LIFT_HEIGHT
         return obs[..., BLOCK_XY], lifted
     if hasattr(env, "goals"):
@@ -385,6 +415,11 @@ def plot_run(run_dir, out=None, samples: int = 8, seed: int = 0) -> list[Path]:
     data = sample_rollouts(nets, params, norm, env, cfg.episode_length or env.episode_length, samples, seed)
     title = f"{run_dir.name}\n{cfg.task}, {cfg.embedding} embedding, α1={cfg.alpha1:g} α2={cfg.alpha2:g} α3={cfg.alpha3:g}"
     written.append(plot_trajectories(env, data, out, title))
+    if is_arm_obs(env, data["obs"]):
+        for row in block_goal_summary(data["obs"], data["task"], env.task_names):
+            note(f"{run_dir.name}: {row['task']}: block to goal (median of {row['rollouts']} rollouts) "
+                 f"{row['start']:.3f} m at the start, {row['closest']:.3f} closest, {row['end']:.3f} at the end; "
+                 f"moved {row['moved']:.3f} m from its start; lifted in {row['lifted']} of {row['rollouts']}")
     if nets.spec.learned:
         errors = inference_error(nets, params, norm, data["obs"], data["action"], data["z"])
         written.append(plot_inference_error(errors, data["task"], env.task_names, out, title))
