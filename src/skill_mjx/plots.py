@@ -48,11 +48,11 @@ from skill_mjx.evaluation import rollout  # noqa: E402
 from skill_mjx.losses import segments  # noqa: E402
 from skill_mjx.metrics import read_jsonl  # noqa: E402
 from skill_mjx.export import restore_params  # noqa: E402
+from skill_mjx.envs.arm_tasks import BLOCK, GOAL  # noqa: E402  (block and goal positions, x y z)
 from skill_mjx.train import read_run_config  # noqa: E402
 
 BLOCK_XY = slice(21, 23)  # arm observation: block position x, y (z at 23)
 BLOCK_Z, GOAL_XY = 23, slice(31, 33)
-BLOCK, GOAL = slice(21, 24), slice(31, 34)  # block and goal positions (x, y, z)
 LIFT_HEIGHT = 0.02  # m above the block's start height that counts as lifted (dots in Fig. 3)
 
 
@@ -195,6 +195,11 @@ def is_arm_obs(env, obs: np.ndarray) -> bool:
     return hasattr(env, "family_name") and obs.shape[-1] == 34
 
 
+def lifted_steps(obs: np.ndarray) -> np.ndarray:
+    """[n, L+1]: the block ``LIFT_HEIGHT`` or more above its start height (arm observations)."""
+    return obs[..., BLOCK_Z] > obs[:, :1, BLOCK_Z] + LIFT_HEIGHT
+
+
 def block_goal_summary(obs: np.ndarray, task: np.ndarray, names) -> list[dict]:
     """Per task, how near the block came to its goal in the rollouts (arm observations).
 
@@ -206,7 +211,7 @@ def block_goal_summary(obs: np.ndarray, task: np.ndarray, names) -> list[dict]:
     """
     dist = np.linalg.norm(obs[..., BLOCK] - obs[..., GOAL], axis=-1)  # [n, L+1]
     moved = np.linalg.norm(obs[..., BLOCK] - obs[:, :1, BLOCK], axis=-1).max(-1)
-    lifted = (obs[..., BLOCK_Z] > obs[:, :1, BLOCK_Z] + LIFT_HEIGHT).any(-1)
+    lifted = lifted_steps(obs).any(-1)
     rows = []
     for t in np.unique(task):
         m = task == t
@@ -220,8 +225,7 @@ def block_goal_summary(obs: np.ndarray, task: np.ndarray, names) -> list[dict]:
 def plane_paths(env, obs: np.ndarray):
     """(x, y) paths [n, L+1, 2] in the plane and lifted mask [n, L+1] (None if not an arm task)."""
     if is_arm_obs(env, obs):
-        lifted = obs[..., BLOCK_Z] > obs[:, :1, BLOCK_Z] + LIFT_HEIGHT
-        return obs[..., BLOCK_XY], lifted
+        return obs[..., BLOCK_XY], lifted_steps(obs)
     if hasattr(env, "goals"):
         return obs[..., :2], None
     return None, None
