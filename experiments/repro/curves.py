@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from skill_mjx.plots import kl_series, read_records, series
+from skill_mjx.plots import kl_series, plt, read_records, save_figure, series
 
 DEFAULT_KEYS = ("embedding/entropy", "embedding/kl", "entropy/policy", "trace/c_mean", "q/online")
 
@@ -68,8 +68,6 @@ def curve(recs: list[dict], key: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def plot(runs: list[Path], keys: list[str], labels: list[str], out: Path) -> Path:
-    from skill_mjx.plots import plt, save_figure
-
     fig, axes = plt.subplots(1, len(keys), figsize=(3.2 * len(keys), 2.8), squeeze=False)
     for i, (run, label) in enumerate(zip(runs, labels)):
         recs = records(run)

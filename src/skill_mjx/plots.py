@@ -48,11 +48,12 @@ from skill_mjx.evaluation import rollout  # noqa: E402
 from skill_mjx.losses import segments  # noqa: E402
 from skill_mjx.metrics import read_jsonl  # noqa: E402
 from skill_mjx.export import restore_params  # noqa: E402
+from skill_mjx.envs.arm import ArmEnv  # noqa: E402
 from skill_mjx.envs.arm_tasks import BLOCK, GOAL  # noqa: E402  (block and goal positions, x y z)
 from skill_mjx.train import read_run_config  # noqa: E402
 
-BLOCK_XY = slice(21, 23)  # arm observation: block position x, y (z at 23)
-BLOCK_Z, GOAL_XY = 23, slice(31, 33)
+BLOCK_XY, BLOCK_Z = slice(BLOCK.start, BLOCK.start + 2), BLOCK.start + 2  # arm observation: the block's x, y and z
+GOAL_XY = slice(GOAL.start, GOAL.start + 2)
 LIFT_HEIGHT = 0.02  # m above the block's start height that counts as lifted (dots in Fig. 3)
 
 
@@ -192,7 +193,7 @@ def _errors(nets, params, norm, obs, action, z):
 
 
 def is_arm_obs(env, obs: np.ndarray) -> bool:
-    return hasattr(env, "family_name") and obs.shape[-1] == 34
+    return hasattr(env, "family_name") and obs.shape[-1] == ArmEnv.obs_size
 
 
 def lifted_steps(obs: np.ndarray) -> np.ndarray:
