@@ -227,3 +227,24 @@ def test_reset_with_given_task_lays_out_that_task():
     np.testing.assert_allclose(_np(lift.obs[:, 33]), env.lift_height, atol=1e-6)  # goal above the block
     np.testing.assert_allclose(_np(lift.obs[:, 31:33]), _np(lift.obs[:, 21:23]), atol=1e-6)
     np.testing.assert_allclose(_np(push.obs[:, 33]), arm_tasks.BLOCK_HALF, atol=1e-6)  # goal on the floor
+
+
+def test_place_scale_sets_the_place_terms_length_scale():
+    """envs.make(..., place_scale=s) builds the arm task with place = 1 - tanh(d / s) in its
+    pretraining reward, checked by hand on reset layouts (the block at rest, 0.26 m from its goal);
+    a task without a place term refuses the option, naming it."""
+    default, wide = envs.make("springwall-pretrain"), envs.make("springwall-pretrain", place_scale=0.3)
+    assert default.family.place_scale == 0.1 and wide.family.place_scale == 0.3
+    assert envs.make("springwall-pretrain", place_scale=0.3) is wide  # cached per options
+    for env, scale in ((default, 0.1), (wide, 0.3)):
+        state = env.reset(jax.random.PRNGKey(3), jnp.int32(1))  # the wall task (shaped reward)
+        obs = _np(state.obs)
+        d_reach, d_place = np.linalg.norm(obs[18:21] - obs[21:24]), np.linalg.norm(obs[21:24] - obs[31:34])
+        assert abs(d_place - 0.26) < 1e-5
+        reward, _ = env.family.evaluate(state.pipeline_state, state.obs, env.task_mode[1], 0.0)
+        expected = 0.25 * (1 - np.tanh(d_reach / 0.1)) + 0.75 * (1 - np.tanh(d_place / scale))
+        np.testing.assert_allclose(float(reward), expected, rtol=1e-5)
+    with pytest.raises(envs.TaskOptionError, match="takes no place_scale"):
+        envs.make("pointmass-4goal", place_scale=0.3)
+    with pytest.raises(ValueError, match="place_scale must be a positive length"):
+        arm.ArmEnv(arm.TASKS["springwall-pretrain"], place_scale=-1.0)

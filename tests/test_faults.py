@@ -600,8 +600,8 @@ def _is_invalid(argv) -> bool:
     task, overrides = argv[2], argv[3:]
     try:
         cfg = cli._config_for(task, None, overrides)
-        envs.resolve(cfg.task)
-    except (ConfigError, envs.UnknownTaskError):
+        envs.for_config(cfg)  # the task and its options (place_scale: the arm tasks only)
+    except (ConfigError, envs.UnknownTaskError, envs.TaskOptionError):
         return True
     return False
 

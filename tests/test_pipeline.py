@@ -142,6 +142,7 @@ UNKNOWN_TASK = ["pretrain", "--task", "pointmas"]  # the bad-input case run as a
     (["pretrain", "--task", "pointmass", "batch_size=0"], "batch_size must be > 0, got 0"),
     (["pretrain", "--task", "pointmass", "num_envs=many"], "num_envs must be an integer, got 'many'"),
     (UNKNOWN_TASK, "unknown task 'pointmas' (did you mean 'pointmass'?)"),
+    (["pretrain", "--task", "pointmass", "place_scale=0.3"], "task 'pointmass-leftright' takes no place_scale"),
     (["pretrain", "--config", "experiments/nope.yaml"], "experiment file not found: experiments/nope.yaml"),
     (["sweep", "--exp", "experiments/nope.yaml"], "experiment file not found"),
     (["pretrain", "--task", "pointmass", "-:"], "unrecognized arguments: -:"),  # argparse's errors: one line too

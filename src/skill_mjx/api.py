@@ -443,7 +443,7 @@ def load(run_dir, *, step: int | None = None) -> SkillModel | TransferModel:
         if cfg.task in {t for _, t in envs.FAMILIES.values() if t}:
             raise ConfigError(f"{run_dir} trained on the transfer task {cfg.task!r} but has no transfer.json "
                               "(family, method, ckpt); write one to load it")
-        env = envs.make(cfg.task)
+        env = envs.for_config(cfg)
         nets, params, norm = _restore(run_dir, env, step)
         return SkillModel(params=params, norm=norm, nets=nets, env=env, config=cfg, run_dir=str(run_dir))
 

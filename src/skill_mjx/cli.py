@@ -202,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     from skill_mjx.checkpoint import CheckpointError, CheckpointWarning
-    from skill_mjx.envs import UnknownTaskError
+    from skill_mjx.envs import TaskOptionError, UnknownTaskError
     from skill_mjx.envs.scene import UnsafeSceneError
 
     with warnings.catch_warnings():
@@ -218,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
         warnings.simplefilter("always", CheckpointWarning)  # one line per skipped checkpoint, every time
         try:
             return args.func(args)
-        except (ConfigError, UnknownTaskError, CheckpointError, UnsafeSceneError, OSError) as e:  # OSError: e.g. a full disk
+        except (ConfigError, UnknownTaskError, TaskOptionError, CheckpointError, UnsafeSceneError, OSError) as e:  # OSError: e.g. a full disk
             print(f"error: {e}", file=sys.stderr)
             return 2
         except KeyboardInterrupt:  # Ctrl-C outside the training loop (the loop itself saves and exits 0)

@@ -56,7 +56,7 @@ def restore_params(run_dir, step: int | None = None, env=None):
         return learner, state.params, state.norm, cfg, env
     info = _read_info(Path(run_dir))
     cfg = read_run_config(run_dir)
-    env = envs.make(cfg.task) if env is None else env
+    env = envs.for_config(cfg) if env is None else env
     _, learner = build_learner(cfg, env, donate=False)
     full = jax.eval_shape(lambda: learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))
     tree, _ = checkpoint.restore(run_dir, {"params": full.params, "norm": full.norm}, cfg,

@@ -79,7 +79,7 @@ def run_sweep(path: str | Path, write: bool = True, verbose: bool = True, run_di
         base = from_dict(overrides, base)
     if base.devices != 1:
         raise ConfigError(f"a sweep is one vmapped program on one device; remove devices={base.devices}")
-    env = envs.make(base.task)
+    env = envs.for_config(base)
     configs = [from_dict(p, base) for p in points]
     points = [{k: getattr(c, k) for k in p} for p, c in zip(points, configs)]  # typed ("3e-5" in YAML is a string)
     name = base.run_name or f"sweep-{Path(path).stem}-{time.strftime('%Y%m%d-%H%M%S')}"

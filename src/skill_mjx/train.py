@@ -277,7 +277,7 @@ def restore_run(run_dir: str | Path, step: int | None = None, env=None, donate: 
     shards vmapped) and returned as shard 0's state and learner.
     """
     cfg = read_run_config(run_dir)
-    env = envs.make(cfg.task) if env is None else env
+    env = envs.for_config(cfg) if env is None else env
     _, learner = build_learner(cfg, env, donate=donate, devices=jax.local_devices()[:1] if cfg.devices > 1 else None)
     target = jax.eval_shape(lambda: learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))
     state, meta = checkpoint.restore(run_dir, target, cfg, step=step)
@@ -346,7 +346,7 @@ def train(
     process 0 alone creates the run folder, writes metrics and checkpoints, evaluates and prints
     (resuming, every process reads the checkpoint: the run folder must be on a shared file system).
     """
-    env = env if env is not None else envs.make(config.task)
+    env = env if env is not None else envs.for_config(config)
     config, learner = build_learner(config, env)
     multi, lead = jax.process_count() > 1, distributed.is_writer()
     writes, verbose = write and lead, verbose and lead

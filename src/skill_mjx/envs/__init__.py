@@ -5,6 +5,9 @@ the task id uniformly among the task's ``num_tasks`` members). Families group
 a pretraining task and a transfer task under one name (``pointmass``,
 ``springwall``, ``lwall``, ``railpush``); ``resolve(name)`` maps a family to
 its pretraining task so ``TASK=<family>`` and ``TASK=<task>`` both work.
+A task may take options (keyword arguments of its constructor, named when it
+is registered): the arm tasks take ``place_scale``, the tanh length scale of
+their pretraining rewards' place term (the config key of that name).
 """
 
 from __future__ import annotations
@@ -16,15 +19,18 @@ from skill_mjx.envs import scene as _scene  # noqa: F401  (first, quiet mjx impo
 from skill_mjx.envs.base import Env, State
 from skill_mjx.envs.wrappers import VmapEnv, wrap
 
-_REGISTRY: dict[str, Callable[[], Env]] = {}
+_REGISTRY: dict[str, Callable[..., Env]] = {}
+_OPTIONS: dict[str, tuple[str, ...]] = {}  # task -> the keyword options its constructor takes
 # family -> (pretraining task, transfer task or None)
 FAMILIES: dict[str, tuple[str, str | None]] = {}
 
 
-def register(name: str, ctor: Callable[[], Env]) -> None:
+def register(name: str, ctor: Callable[..., Env], options: tuple[str, ...] = ()) -> None:
+    """Register `ctor` under `name`; `options`: keyword arguments `ctor` takes (see `make`)."""
     if name in _REGISTRY or name in FAMILIES:
         raise ValueError(f"task name {name!r} is already registered")
     _REGISTRY[name] = ctor
+    _OPTIONS[name] = tuple(options)
 
 
 def register_family(name: str, pretrain: str, transfer: str | None) -> None:
@@ -39,6 +45,10 @@ def names() -> list[str]:
 
 class UnknownTaskError(ValueError):
     pass
+
+
+class TaskOptionError(ValueError):
+    """A task option (e.g. place_scale) given to a task that does not take it."""
 
 
 def resolve(name: str, stage: str = "pretrain") -> str:
@@ -57,15 +67,29 @@ def resolve(name: str, stage: str = "pretrain") -> str:
     raise UnknownTaskError(f"unknown task {name!r}{hint}; known: {', '.join(known)}")
 
 
-_CACHE: dict[str, Env] = {}
+_CACHE: dict[tuple, Env] = {}
 
 
-def make(name: str, stage: str = "pretrain") -> Env:
-    """Build (once per process: one MJX model per task) the task `name`."""
+def make(name: str, stage: str = "pretrain", place_scale: float = 0.0) -> Env:
+    """Build (once per process and options: one MJX model per task) the task `name`.
+
+    place_scale > 0: the arm tasks' pretraining place term at that tanh length scale (m);
+    0 = the task's own. A task without the option fails naming it."""
     task = resolve(name, stage)
-    if task not in _CACHE:
-        _CACHE[task] = _REGISTRY[task]()
-    return _CACHE[task]
+    options = {"place_scale": place_scale} if place_scale else {}
+    for option in options:
+        if option not in _OPTIONS[task]:
+            raise TaskOptionError(f"task {task!r} takes no {option} (it applies to: "
+                             f"{', '.join(n for n in names() if option in _OPTIONS[n])})")
+    key = (task, *sorted(options.items()))
+    if key not in _CACHE:
+        _CACHE[key] = _REGISTRY[task](**options)
+    return _CACHE[key]
+
+
+def for_config(cfg, stage: str = "pretrain") -> Env:
+    """`make` of a config's task with the config's task options (``place_scale``)."""
+    return make(cfg.task, stage, place_scale=cfg.place_scale)
 
 
 def _register_builtin() -> None:
@@ -76,11 +100,11 @@ def _register_builtin() -> None:
     register("pointmass-sequence", pointmass.PointMassSequence)
     register_family("pointmass", "pointmass-leftright", "pointmass-sequence")
     for task_name, spec in arm.TASKS.items():
-        register(task_name, lambda spec=spec: arm.ArmEnv(spec))
+        register(task_name, lambda spec=spec, **kw: arm.ArmEnv(spec, **kw), options=("place_scale",))
     for family in arm.FAMILY_NAMES:
         register_family(family, f"{family}-pretrain", f"{family}-transfer")
 
 
 _register_builtin()
 
-__all__ = ["Env", "State", "UnknownTaskError", "VmapEnv", "wrap", "make", "resolve", "register", "register_family", "names", "FAMILIES"]
+__all__ = ["Env", "State", "UnknownTaskError", "TaskOptionError", "VmapEnv", "wrap", "make", "for_config", "resolve", "register", "register_family", "names", "FAMILIES"]

@@ -7,7 +7,8 @@ Lengths in m; the arm base is at the origin, the workspace lies along +x.
 
 Shaping terms (pretraining rewards), with d distances in m:
   reach = 1 - tanh(|grip - block| / 0.1)        (hand near the block)
-  place = 1 - tanh(|block - goal| / 0.1)        (block near the goal)
+  place = 1 - tanh(|block - goal| / s)          (block near the goal; s = place_scale,
+                                                 0.1 unless the config's place_scale sets it)
   rise  = clip((z_block - z_start) / (z_goal - z_start), 0, 1)
 Pretraining rewards are 0.25*reach + 0.75*(place or rise) + success (at most
 2 per step); transfer rewards are given below per family.
@@ -84,8 +85,13 @@ class Family:
     modes: tuple[str, ...] = ()
     thresholds: dict[str, float] = {}
     metric_names: tuple[str, ...] = ("success", "goal_distance")
+    place_scale: float = 0.1  # m: tanh length scale of the pretraining rewards' place term
 
-    def __init__(self, mj_model: mujoco.MjModel):
+    def __init__(self, mj_model: mujoco.MjModel, place_scale: float | None = None):
+        if place_scale is not None:
+            if not (isinstance(place_scale, (int, float)) and np.isfinite(place_scale) and place_scale > 0):
+                raise ValueError(f"place_scale must be a positive length in m, got {place_scale!r}")
+            self.place_scale = float(place_scale)
         self.block_body = mj_model.body("block").id
         self.mocap = {
             mj_model.body(i).name: int(mj_model.body_mocapid[i]) for i in range(mj_model.nbody)
@@ -157,7 +163,7 @@ class SpringWall(Family):
     def evaluate(self, data, obs, mode, touch):
         dist = jnp.linalg.norm(obs[BLOCK] - obs[GOAL])
         success = (dist < self.thresholds["success_radius"]).astype(jnp.float32)
-        shaped = self._shaped(obs, tolerance(dist, 0.1), success)
+        shaped = self._shaped(obs, tolerance(dist, self.place_scale), success)
         reward = jnp.where(mode == 2, success, shaped)
         return reward, {"success": success, "goal_distance": dist}
 
@@ -198,7 +204,7 @@ class LWall(Family):
         lifted = block[2] >= goal[2] - self.thresholds["lift_tolerance"]
         success = jnp.where(mode == 1, lifted, at_goal).astype(jnp.float32)
         rise = jnp.clip((block[2] - BLOCK_HALF) / (goal[2] - BLOCK_HALF), 0.0, 1.0)
-        shaped = self._shaped(obs, jnp.where(mode == 1, rise, tolerance(dist, 0.1)), success)
+        shaped = self._shaped(obs, jnp.where(mode == 1, rise, tolerance(dist, self.place_scale)), success)
         reward = jnp.where(mode == 2, success, shaped)
         return reward, {"success": success, "goal_distance": dist}
 
@@ -268,7 +274,7 @@ class RailPush(Family):
         lifted = block[2] >= self.thresholds["release_height"]
         success = jnp.where(mode == 0, lifted, on_table).astype(jnp.float32)
         rise = jnp.clip((block[2] - BLOCK_HALF) / (goal[2] - BLOCK_HALF), 0.0, 1.0)
-        shaped = self._shaped(obs, jnp.where(mode == 0, rise, tolerance(dist, 0.1)), success)
+        shaped = self._shaped(obs, jnp.where(mode == 0, rise, tolerance(dist, self.place_scale)), success)
         reward = jnp.where(mode == 2, success + 0.5 * tolerance(dist, 0.2), shaped)
         return reward, {"success": success, "goal_distance": dist, "table_contact": touch}
 
