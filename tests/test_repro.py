@@ -76,3 +76,34 @@ def test_fig4_picks_each_methods_points_from_the_alpha3_grid(tmp_path):
     assert all(points[i]["alpha2"] == 0.01 and points[i]["alpha3"] == 0.05 for i in ours)
     assert all(points[i]["alpha2"] == 0.0 and points[i]["alpha3"] == 0.05 for i in noinf)
     assert len(set(ours) | set(noinf)) == 6 and fig4.points_where(summary, alpha3=0.5) == []
+
+
+def test_scripted_plan_and_orientation_error_by_hand():
+    import jax.numpy as jnp
+
+    import scripted
+
+    start, goal = jnp.array([0.4, 0.0, 0.025]), jnp.array([0.6, 0.0, 0.025])
+    hold_z = 0.025 + scripted.GRIP_ABOVE_BLOCK
+    carry_z = hold_z + scripted.CLEARANCE
+    above, down, close, rise, carry, lower = scripted.PHASES
+    for t, xyz, fingers in [
+        (0, (0.4, 0.0, carry_z), -1.0),  # over the block, hand open
+        (down - 1, (0.4, 0.0, hold_z), -1.0),  # down around it (the ramp ends 8 steps early)
+        (close - 1, (0.4, 0.0, hold_z), 1.0),  # closed on it
+        (rise, (0.4, 0.0, carry_z), 1.0),  # risen
+        (rise + (carry - rise - 10) // 2, (0.5, 0.0, carry_z), 1.0),  # half-way to the goal
+        (carry - 1, (0.6, 0.0, carry_z), 1.0),
+        (199, (0.6, 0.0, hold_z), 1.0),  # set down on the goal, held
+    ]:
+        target, f = scripted.plan(jnp.int32(t), start, goal)
+        np.testing.assert_allclose(np.asarray(target), xyz, atol=1e-6, err_msg=f"t={t}")
+        assert float(f) == fingers, t
+    lift_goal = jnp.array([0.4, 0.0, 0.15])  # a lift: straight up, no clearance
+    target, _ = scripted.plan(jnp.int32(rise), start, lift_goal)
+    np.testing.assert_allclose(np.asarray(target), (0.4, 0.0, 0.15 + scripted.GRIP_ABOVE_BLOCK), atol=1e-6)
+    # r rotated by theta about z from the reference: the error is -sin(theta) about z
+    th = 0.3
+    rz = jnp.array([[np.cos(th), -np.sin(th), 0.0], [np.sin(th), np.cos(th), 0.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(np.asarray(scripted.orientation_error(rz, jnp.eye(3))), (0, 0, -np.sin(th)), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(scripted.orientation_error(rz, rz)), 0.0, atol=1e-7)

@@ -1,0 +1,165 @@
+#!/usr/bin/env python
+"""A scripted grasp-and-carry controller on the arm tasks: can the arm solve them, and what return does solving earn?
+
+    python experiments/repro/scripted.py --family springwall [--episodes 16] [--seed 0] [--json OUT]
+
+Runs the real task (`skill_mjx.envs.arm.ArmEnv`, MJX, its own reset distribution, rewards and
+success test; no learner) under a hand-written controller and prints, per task of the family's
+pretraining and transfer tasks, the episode return, how often the block ends at (and ever
+reaches) the goal and, on railpush, for how many steps an arm geom touched the table.
+
+The controller is a Cartesian impedance law on the `grip` site,
+tau = Jp^T (Kp (x* - x) - Kd v) + Jr^T (Kr e_R - Kdr w), with the hand held pointing down as at
+the home pose (the model compensates the arm's weight itself). The plan is fixed in time: over
+the block's start with the hand open, down around it, close the fingers, rise, carry to the goal
+at a height 10 cm above the higher of the two (a lift task: straight up to the goal), lower onto
+the goal and hold. No observation but the block's start and the goal is used, so a failure is
+the plan's, not the task's: what a success shows is that the task can be solved within an
+episode by the arm's torques, and what a solved episode returns (docs/results.md §4f).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from skill_mjx.envs import arm
+from skill_mjx.envs.arm_tasks import BLOCK, GOAL
+
+KP, KD, KR, KDR = 1500.0, 60.0, 40.0, 2.0  # N/m, N s/m, N m/rad, N m s/rad
+GRIP_ABOVE_BLOCK = 0.02  # m: grip site above the block's centre when the hand closes on it
+CLEARANCE = 0.10  # m: carry height above the higher of block start and goal (when the block travels)
+# phase ends (control steps): above (open), down (open), close, rise, carry, lower; then hold
+PHASES = (25, 45, 85, 100, 160, 175)
+
+
+def ramp(a, b, s):
+    return a + (b - a) * jnp.clip(s, 0.0, 1.0)
+
+
+def plan(t, start, goal):
+    """Grip target (3,) and finger command at control step t, from the block's start and the goal."""
+    above, down, close, rise, carry, lower = PHASES
+    grasp_z = start[2] + GRIP_ABOVE_BLOCK
+    travel = jnp.linalg.norm(goal[:2] - start[:2]) > 0.05  # a lift task's goal is above the start: no clearance
+    carry_z = jnp.maximum(start[2], goal[2]) + GRIP_ABOVE_BLOCK + jnp.where(travel, CLEARANCE, 0.0)
+    place_z = goal[2] + GRIP_ABOVE_BLOCK
+    xy_carry = ramp(start[:2], goal[:2], (t - rise) / (carry - rise - 10))
+    z = jnp.select(
+        [t < above, t < down, t < close, t < rise, t < carry, t < lower],
+        [
+            carry_z,
+            ramp(carry_z, grasp_z, (t - above) / (down - above - 8)),
+            grasp_z,
+            ramp(grasp_z, carry_z, (t - close) / (rise - close - 3)),
+            carry_z,
+            ramp(carry_z, place_z, (t - carry) / (lower - carry - 5)),
+        ],
+        place_z,
+    )
+    xy = jnp.where(t < rise, start[:2], jnp.where(t < carry, xy_carry, goal[:2]))
+    fingers = jnp.where(t < down, -1.0, 1.0)
+    return jnp.append(xy, z), fingers
+
+
+def orientation_error(r: jax.Array, r_ref: jax.Array) -> jax.Array:
+    """0.5 sum_i r_i x r_ref_i over the columns of two rotation matrices: the axis (times the sine
+    of the angle) of the rotation from r back to r_ref, for angles up to 90 degrees."""
+    return 0.5 * jnp.sum(jnp.cross(r.T, r_ref.T), axis=0)
+
+
+def make_controller(env: arm.ArmEnv):
+    """action(data, target, fingers): the impedance law above, in the env's [-1, 1] action units."""
+    model, site = env.model, env.grip_site
+    body = int(env.mj_model.site_bodyid[site])
+    gear = jnp.asarray(env.mj_model.actuator_gear[:, 0], jnp.float32)
+    r_home = env.data0.site_xmat[site]
+
+    def action(data: mjx.Data, target: jax.Array, fingers: jax.Array) -> jax.Array:
+        x, r = data.site_xpos[site], data.site_xmat[site]
+        jacp, jacr = mjx.jac(model, data, x, body)  # (nv, 3) each
+        v, w = jacp.T @ data.qvel, jacr.T @ data.qvel
+        tau = jacp @ (KP * (target - x) - KD * v) + jacr @ (KR * orientation_error(r, r_home) - KDR * w)
+        a = (tau[: env.action_size] / gear).at[arm.ARM_DOF :].set(fingers)
+        return jnp.clip(a, -1.0, 1.0)
+
+    return action
+
+
+def run_task(name: str, episodes: int, seed: int) -> list[dict]:
+    """Per task id of one registered arm task: return, final and any success, end distance."""
+    env = arm.ArmEnv(arm.TASKS[name])
+    control = make_controller(env)
+
+    def episode(key, task):
+        state = env.reset(key, task)
+        start, goal = state.obs[BLOCK], state.obs[GOAL]
+
+        def step(state, t):
+            target, fingers = plan(t, start, goal)
+            state = env.step(state, control(state.pipeline_state, target, fingers))
+            touch = state.metrics.get("table_contact", jnp.zeros(()))  # railpush: an arm geom on the table
+            return state, (state.reward, state.metrics["success"], state.metrics["goal_distance"], touch)
+
+        _, (reward, success, dist, touch) = jax.lax.scan(step, state, jnp.arange(env.episode_length))
+        return reward.sum(), success[-1], success.max(), dist[-1], touch.sum()
+
+    run = jax.jit(jax.vmap(episode))
+    out = []
+    for task, task_name in enumerate(env.task_names):
+        keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), task), episodes)
+        t0 = time.time()
+        ret, final, ever, dist, touch = jax.device_get(run(keys, jnp.full((episodes,), task, jnp.int32)))
+        out.append(
+            {
+                "task": f"{name}/{task_name}",
+                "episodes": episodes,
+                "steps": env.episode_length,
+                "return_mean": float(np.mean(ret)),
+                "return_min": float(np.min(ret)),
+                "return_max": float(np.max(ret)),
+                "success_final": float(np.mean(final)),
+                "success_ever": float(np.mean(ever)),
+                "end_distance_median": float(np.median(dist)),
+                "table_contact_steps_mean": float(np.mean(touch)) if "table_contact" in env.family.metric_names else None,
+                "seconds": round(time.time() - t0, 1),
+            }
+        )
+    return out
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--family", choices=arm.FAMILY_NAMES, required=True)
+    p.add_argument("--episodes", type=int, default=16, help="episodes per task (one vmapped batch)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", help="also write the rows to this JSON file")
+    args = p.parse_args(argv)
+    if args.episodes < 1:
+        p.error(f"--episodes must be at least 1, got {args.episodes}")
+    rows = []
+    for kind in ("pretrain", "transfer"):
+        rows += run_task(f"{args.family}-{kind}", args.episodes, args.seed)
+    print("| task | episodes | return mean (min–max) | success at end | success ever | end distance median (m) "
+          "| steps with the arm on the table (mean) |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(
+            f"| {r['task']} | {r['episodes']} × {r['steps']} steps | {r['return_mean']:.1f} "
+            f"({r['return_min']:.1f}–{r['return_max']:.1f}) | {r['success_final']:.2f} | "
+            f"{r['success_ever']:.2f} | {r['end_distance_median']:.3f} | "
+            f"{'—' if r['table_contact_steps_mean'] is None else round(r['table_contact_steps_mean'], 1)} |"
+        )
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
