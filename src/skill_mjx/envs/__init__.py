@@ -80,7 +80,7 @@ def make(name: str, stage: str = "pretrain", place_scale: float = 0.0) -> Env:
     for option in options:
         if option not in _OPTIONS[task]:
             raise TaskOptionError(f"task {task!r} takes no {option} (it applies to: "
-                             f"{', '.join(n for n in names() if option in _OPTIONS[n])})")
+                                  f"{', '.join(n for n in names() if option in _OPTIONS[n])})")
     key = (task, *sorted(options.items()))
     if key not in _CACHE:
         _CACHE[key] = _REGISTRY[task](**options)
