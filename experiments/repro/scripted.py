@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
+from skill_mjx import envs
 from skill_mjx.envs import arm
 from skill_mjx.envs.arm_tasks import BLOCK, GOAL
 
@@ -92,10 +93,12 @@ def make_controller(env: arm.ArmEnv):
     return action
 
 
-def run_task(name: str, episodes: int, seed: int) -> list[dict]:
-    """Per task id of one registered arm task: return, final and any success, end distance."""
-    env = arm.ArmEnv(arm.TASKS[name])
+def run_task(family: str, stage: str, episodes: int, seed: int) -> list[dict]:
+    """Per task id of a family's pretraining or transfer task: return, final and any success,
+    end distance and (railpush) steps with the arm on the table."""
+    env = envs.make(family, stage)
     control = make_controller(env)
+    table = "table_contact" in env.family.metric_names  # railpush: an arm geom on the table
 
     def episode(key, task):
         state = env.reset(key, task)
@@ -104,7 +107,7 @@ def run_task(name: str, episodes: int, seed: int) -> list[dict]:
         def step(state, t):
             target, fingers = plan(t, start, goal)
             state = env.step(state, control(state.pipeline_state, target, fingers))
-            touch = state.metrics.get("table_contact", jnp.zeros(()))  # railpush: an arm geom on the table
+            touch = state.metrics["table_contact"] if table else jnp.zeros(())
             return state, (state.reward, state.metrics["success"], state.metrics["goal_distance"], touch)
 
         _, (reward, success, dist, touch) = jax.lax.scan(step, state, jnp.arange(env.episode_length))
@@ -118,7 +121,7 @@ def run_task(name: str, episodes: int, seed: int) -> list[dict]:
         ret, final, ever, dist, touch = jax.device_get(run(keys, jnp.full((episodes,), task, jnp.int32)))
         out.append(
             {
-                "task": f"{name}/{task_name}",
+                "task": f"{env.name}/{task_name}",
                 "episodes": episodes,
                 "steps": env.episode_length,
                 "return_mean": float(np.mean(ret)),
@@ -127,7 +130,7 @@ def run_task(name: str, episodes: int, seed: int) -> list[dict]:
                 "success_final": float(np.mean(final)),
                 "success_ever": float(np.mean(ever)),
                 "end_distance_median": float(np.median(dist)),
-                "table_contact_steps_mean": float(np.mean(touch)) if "table_contact" in env.family.metric_names else None,
+                "table_contact_steps_mean": float(np.mean(touch)) if table else None,
                 "seconds": round(time.time() - t0, 1),
             }
         )
@@ -144,8 +147,8 @@ def main(argv=None) -> None:
     if args.episodes < 1:
         p.error(f"--episodes must be at least 1, got {args.episodes}")
     rows = []
-    for kind in ("pretrain", "transfer"):
-        rows += run_task(f"{args.family}-{kind}", args.episodes, args.seed)
+    for stage in ("pretrain", "transfer"):
+        rows += run_task(args.family, stage, args.episodes, args.seed)
     print("| task | episodes | return mean (min–max) | success at end | success ever | end distance median (m) "
           "| steps with the arm on the table (mean) |")
     print("|---|---|---|---|---|---|---|")
