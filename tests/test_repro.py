@@ -102,6 +102,19 @@ def test_scripted_plan_and_orientation_error_by_hand():
     lift_goal = jnp.array([0.4, 0.0, 0.15])  # a lift: straight up, no clearance
     target, _ = scripted.plan(jnp.int32(rise), start, lift_goal)
     np.testing.assert_allclose(np.asarray(target), (0.4, 0.0, 0.15 + scripted.GRIP_ABOVE_BLOCK), atol=1e-6)
+    # railpush's rail block (0.5, 0.04) on the floor, the table centred at (0.5, 0.2): taken 1.5 cm
+    # towards -y, carried so that its centre comes to the goal; on the table, or without a table, no offset
+    from skill_mjx.envs.arm_tasks import LWall, RailPush
+
+    rail, on_table = jnp.array([0.5, 0.04, 0.025]), jnp.array([0.5, 0.27, 0.145])
+    off = scripted.grasp_offset(RailPush, rail)
+    np.testing.assert_allclose(np.asarray(off), (0.0, -scripted.TABLE_SIDE_OFFSET), atol=1e-7)
+    np.testing.assert_allclose(np.asarray(scripted.grasp_offset(RailPush, on_table)), 0.0)
+    np.testing.assert_allclose(np.asarray(scripted.grasp_offset(LWall, rail)), 0.0)
+    centre = jnp.array([0.5, 0.2, 0.145])
+    for t, xy in [(close - 1, (0.5, 0.025)), (carry - 1, (0.5, 0.185)), (199, (0.5, 0.185))]:
+        target, _ = scripted.plan(jnp.int32(t), rail, centre, off)
+        np.testing.assert_allclose(np.asarray(target[:2]), xy, atol=1e-6, err_msg=f"t={t}")
     # r rotated by theta about z from the reference: the error is -sin(theta) about z
     th = 0.3
     rz = jnp.array([[np.cos(th), -np.sin(th), 0.0], [np.sin(th), np.cos(th), 0.0], [0.0, 0.0, 1.0]])

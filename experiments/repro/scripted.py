@@ -11,7 +11,9 @@ reaches) the goal and, on railpush, for how many steps an arm geom touched the t
 The controller is a Cartesian impedance law on the `grip` site,
 tau = Jp^T (Kp (x* - x) - Kd v) + Jr^T (Kr e_R - Kdr w), with the hand held pointing down as at
 the home pose (the model compensates the arm's weight itself). The plan is fixed in time: over
-the block's start with the hand open, down around it, close the fingers, rise, carry to the goal
+the block's start with the hand open (a block that starts below a table, railpush's rail block on
+the floor beside it, is taken TABLE_SIDE_OFFSET off-centre, away from the table, so that the hand's
+third finger, 3.9 cm to the side of the grip axis, clears the table's edge 1.5 cm from the block), down around it, close the fingers, rise, carry to the goal
 at a height 10 cm above the higher of the two (a lift task: straight up to the goal), lower onto
 the goal and hold. No observation but the block's start and the goal is used, so a failure is
 the plan's, not the task's: what a success shows is that the task can be solved within an
@@ -36,6 +38,7 @@ from skill_mjx.envs.arm_tasks import BLOCK, GOAL
 KP, KD, KR, KDR = 1500.0, 60.0, 40.0, 2.0  # N/m, N s/m, N m/rad, N m s/rad
 GRIP_ABOVE_BLOCK = 0.02  # m: grip site above the block's centre when the hand closes on it
 CLEARANCE = 0.10  # m: carry height above the higher of block start and goal (when the block travels)
+TABLE_SIDE_OFFSET = 0.015  # m: grasp point moved away from a table beside the block (railpush's rail)
 # phase ends (control steps): above (open), down (open), close, rise, carry, lower; then hold
 PHASES = (25, 45, 85, 100, 160, 175)
 
@@ -44,14 +47,29 @@ def ramp(a, b, s):
     return a + (b - a) * jnp.clip(s, 0.0, 1.0)
 
 
-def plan(t, start, goal):
-    """Grip target (3,) and finger command at control step t, from the block's start and the goal."""
+def grasp_offset(family, start):
+    """(2,) xy offset of the grasp from the block's centre: TABLE_SIDE_OFFSET away from the table's
+    centre when the family has a table and the block starts below its top, else zero."""
+    centre = getattr(family, "table_centre", None)
+    if centre is None:
+        return jnp.zeros(2)
+    away = start[:2] - jnp.asarray(centre)
+    below = start[2] < family.thresholds["table_top"]
+    return jnp.where(below, TABLE_SIDE_OFFSET * away / jnp.linalg.norm(away), 0.0)
+
+
+def plan(t, start, goal, offset=None):
+    """Grip target (3,) and finger command at control step t, from the block's start and the goal;
+    `offset` (2,) moves the grasp point from the block's centre (and the carry's end from the goal,
+    so that the block's centre comes to the goal)."""
     above, down, close, rise, carry, lower = PHASES
+    offset = jnp.zeros(2) if offset is None else offset
+    grasp_xy, goal_xy = start[:2] + offset, goal[:2] + offset
     grasp_z = start[2] + GRIP_ABOVE_BLOCK
     travel = jnp.linalg.norm(goal[:2] - start[:2]) > 0.05  # a lift task's goal is above the start: no clearance
     carry_z = jnp.maximum(start[2], goal[2]) + GRIP_ABOVE_BLOCK + jnp.where(travel, CLEARANCE, 0.0)
     place_z = goal[2] + GRIP_ABOVE_BLOCK
-    xy_carry = ramp(start[:2], goal[:2], (t - rise) / (carry - rise - 10))
+    xy_carry = ramp(grasp_xy, goal_xy, (t - rise) / (carry - rise - 10))
     z = jnp.select(
         [t < above, t < down, t < close, t < rise, t < carry, t < lower],
         [
@@ -64,7 +82,7 @@ def plan(t, start, goal):
         ],
         place_z,
     )
-    xy = jnp.where(t < rise, start[:2], jnp.where(t < carry, xy_carry, goal[:2]))
+    xy = jnp.where(t < rise, grasp_xy, jnp.where(t < carry, xy_carry, goal_xy))
     fingers = jnp.where(t < down, -1.0, 1.0)
     return jnp.append(xy, z), fingers
 
@@ -103,9 +121,10 @@ def run_task(family: str, stage: str, episodes: int, seed: int) -> list[dict]:
     def episode(key, task):
         state = env.reset(key, task)
         start, goal = state.obs[BLOCK], state.obs[GOAL]
+        offset = grasp_offset(env.family, start)
 
         def step(state, t):
-            target, fingers = plan(t, start, goal)
+            target, fingers = plan(t, start, goal, offset)
             state = env.step(state, control(state.pipeline_state, target, fingers))
             touch = state.metrics["table_contact"] if table else jnp.zeros(())
             return state, (state.reward, state.metrics["success"], state.metrics["goal_distance"], touch)
