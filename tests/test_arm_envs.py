@@ -229,6 +229,27 @@ def test_reset_with_given_task_lays_out_that_task():
     np.testing.assert_allclose(_np(push.obs[:, 33]), arm_tasks.BLOCK_HALF, atol=1e-6)  # goal on the floor
 
 
+def test_lwall_push_goal_lies_in_the_box_at_the_stated_distance():
+    """The push goal is 0.12-0.25 m from the block and inside the workspace box, over 2,048 resets
+    through the real reset (clipping each draw instead put 5% of goals within the success radius);
+    with no candidate inside (a block outside the box, by hand), the first draw clipped to it."""
+    env = envs.make("lwall-pretrain")
+    push = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(
+        jax.random.split(jax.random.PRNGKey(11), 2048), jnp.int32(env.task_names.index("push")))
+    block, goal = _np(push.obs[:, 21:23]), _np(push.obs[:, 31:33])
+    (lo, hi), (r_lo, r_hi) = np.asarray(arm_tasks.LWall.region), arm_tasks.LWall.push_range
+    dist = np.linalg.norm(goal - block, axis=1)
+    assert np.all(goal >= lo - 1e-6) and np.all(goal <= hi + 1e-6)
+    assert dist.min() >= r_lo - 1e-5 and dist.max() <= r_hi + 1e-5, (dist.min(), dist.max())
+    assert 0.15 < np.median(dist) < 0.22  # spread over the range, not piled at one end
+    k_r, k_phi = jax.random.PRNGKey(1), jax.random.PRNGKey(2)
+    far = jnp.array([2.0, 2.0])  # every candidate outside the box: the first, clipped
+    r0 = jax.random.uniform(k_r, (arm_tasks.LWall.push_candidates,), minval=r_lo, maxval=r_hi)[0]
+    phi0 = jax.random.uniform(k_phi, (arm_tasks.LWall.push_candidates,), minval=-np.pi, maxval=np.pi)[0]
+    first = np.asarray(far) + float(r0) * np.array([np.cos(float(phi0)), np.sin(float(phi0))])
+    np.testing.assert_allclose(_np(arm_tasks.LWall.push_goal(far, k_r, k_phi)), np.clip(first, lo, hi), atol=1e-6)
+
+
 def test_place_scale_sets_the_place_terms_length_scale():
     """envs.make(..., place_scale=s) builds the arm task with place = 1 - tanh(d / s) in its
     pretraining reward, checked by hand on reset layouts (the block at rest, 0.26 m from its goal);

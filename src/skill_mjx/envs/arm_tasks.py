@@ -22,7 +22,8 @@ springwall (`arm_springwall.xml`): modes spring, wall, springwall.
   Reward: spring/wall shaped (reach, place); springwall sparse (success).
 lwall (`arm_lwall.xml`): modes push, lift, lwall.
   push: block ~ U([0.35, 0.65] x [-0.2, 0.2]), goal 0.12-0.25 m away in a uniform
-  direction (clipped to that box), on the floor; success |block - goal| < 0.05.
+  direction, redrawn until it lies in that box (LWall.push_goal), on the floor;
+  success |block - goal| < 0.05.
   lift: block as push; goal 0.15 above the block's start (z = 0.15); success
   z_block >= z_goal - 0.025; shaped with rise. lwall: goal at the workspace
   centre (0.5, 0) inside the corner of an L-shaped wall (walls on its +x and
@@ -174,14 +175,13 @@ class LWall(Family):
     thresholds = {"success_radius": 0.05, "lift_height": 0.15, "lift_tolerance": 0.025, "ring_radius": 0.2}
     centre = (0.5, 0.0)
     region = ((0.35, -0.2), (0.65, 0.2))
+    push_range = (0.12, 0.25)  # m: the push goal's distance from the block
+    push_candidates = 32
 
     def place(self, data, key, mode):
         k_b, k_r, k_phi, k_ring, k_yaw = jax.random.split(key, 5)
-        lo, hi = jnp.asarray(self.region[0]), jnp.asarray(self.region[1])
         block = _uniform(k_b, *self.region)
-        phi = jax.random.uniform(k_phi, (), minval=-jnp.pi, maxval=jnp.pi)
-        r = jax.random.uniform(k_r, (), minval=0.12, maxval=0.25)
-        push_goal = jnp.clip(block + r * jnp.stack([jnp.cos(phi), jnp.sin(phi)]), lo, hi)
+        push_goal = self.push_goal(block, k_r, k_phi)
         c = jnp.asarray(self.centre)
         psi = jax.random.uniform(k_ring, (), minval=-jnp.pi, maxval=jnp.pi)
         ring = c + self.thresholds["ring_radius"] * jnp.stack([jnp.cos(psi), jnp.sin(psi)])
@@ -196,6 +196,21 @@ class LWall(Family):
         yaw = jax.random.uniform(k_yaw, (), minval=-jnp.pi, maxval=jnp.pi)
         mocap = {"goal": (goal, _IDENT), "lwall": (lwall, _IDENT)}
         return self._write(data, jnp.append(start, BLOCK_HALF), yaw_quat(yaw), mocap)
+
+    @classmethod
+    def push_goal(cls, block, k_r, k_phi):
+        """The push goal: push_candidates draws of (distance ~ U(push_range), uniform angle) from the
+        block, the first whose goal lies in `region`; if none does (p ≈ 3e-6 by Monte Carlo), the first, clipped
+        to it. (Clipping every draw, as before session 23, left 59% of goals on the box's edge:
+        28% nearer than 0.12 m and 5% within the success radius, a push solved at reset.)"""
+        lo, hi = jnp.asarray(cls.region[0]), jnp.asarray(cls.region[1])
+        n = cls.push_candidates
+        r = jax.random.uniform(k_r, (n,), minval=cls.push_range[0], maxval=cls.push_range[1])
+        phi = jax.random.uniform(k_phi, (n,), minval=-jnp.pi, maxval=jnp.pi)
+        goals = block + r[:, None] * jnp.stack([jnp.cos(phi), jnp.sin(phi)], axis=-1)
+        inside = jnp.all((goals >= lo) & (goals <= hi), axis=-1)
+        first = jnp.argmax(inside)  # 0 when none is inside
+        return jnp.where(inside.any(), goals[first], jnp.clip(goals[0], lo, hi))
 
     def evaluate(self, data, obs, mode, touch):
         block, goal = obs[BLOCK], obs[GOAL]
