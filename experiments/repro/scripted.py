@@ -13,9 +13,9 @@ tau = Jp^T (Kp (x* - x) - Kd v) + Jr^T (Kr e_R - Kdr w), with the hand held poin
 the home pose (the model compensates the arm's weight itself). The plan is fixed in time: over
 the block's start with the hand open (a block that starts below a table, railpush's rail block on
 the floor beside it, is taken TABLE_SIDE_OFFSET off-centre, away from the table, so that the hand's
-third finger, 3.9 cm to the side of the grip axis, clears the table's edge 1.5 cm from the block), down around it, close the fingers, rise, carry to the goal
-at a height 10 cm above the higher of the two (a lift task: straight up to the goal), lower onto
-the goal and hold. No observation but the block's start and the goal is used, so a failure is
+third finger, 3.9 cm to the side of the grip axis, clears the table's edge 1.5 cm from the block),
+down around it, close the fingers, rise, carry to the goal at a height 10 cm above the higher
+of the two (a lift task: straight up to the goal), lower onto the goal and hold. No observation but the block's start and the goal is used, so a failure is
 the plan's, not the task's: what a success shows is that the task can be solved within an
 episode by the arm's torques, and what a solved episode returns (docs/results.md §4f).
 """
