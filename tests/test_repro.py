@@ -120,3 +120,22 @@ def test_scripted_plan_and_orientation_error_by_hand():
     rz = jnp.array([[np.cos(th), -np.sin(th), 0.0], [np.sin(th), np.cos(th), 0.0], [0.0, 0.0, 1.0]])
     np.testing.assert_allclose(np.asarray(scripted.orientation_error(rz, jnp.eye(3))), (0, 0, -np.sin(th)), atol=1e-6)
     np.testing.assert_allclose(np.asarray(scripted.orientation_error(rz, rz)), 0.0, atol=1e-7)
+
+
+def test_pushgoal_table_before_and_after_the_fix(capsys):
+    """pushgoal.py's table: the clipped draws put some goals within the success radius and on the
+    box's edge; push_goal's none; its at-rest returns computed the script's way (reach + place +
+    success over the episode) stay within their bounds."""
+    import pushgoal
+
+    pushgoal.main(["--samples", "20000", "--seed", "3"])
+    out = capsys.readouterr().out.splitlines()
+    rows = [line for line in out if line.startswith(("| clipped", "| in the box"))]
+    assert len(rows) == 2
+    cells = [[c.strip() for c in r.strip("|").split("|")] for r in rows]
+    (clip_edge, clip_near, clip_solved), (box_edge, box_near, box_solved) = (
+        [float(c[i].rstrip("%")) for i in (1, 2, 3)] for c in cells)
+    assert clip_edge > 40 and clip_near > 15 and clip_solved > 2  # 59 / 28 / 5 % at 4 M samples
+    assert box_near == 0.0 and box_solved == 0.0 and box_edge < 0.1
+    box_return = float(cells[1][5].split()[0])
+    assert 0 < box_return < 200 * (0.25 + 0.75 * (1 - np.tanh(0.12 / 0.1)))  # every goal at least 0.12 m away

@@ -200,9 +200,10 @@ class LWall(Family):
     @classmethod
     def push_goal(cls, block, k_r, k_phi):
         """The push goal: push_candidates draws of (distance ~ U(push_range), uniform angle) from the
-        block, the first whose goal lies in `region`; if none does (p ≈ 3e-6 by Monte Carlo), the
-        first, clipped to it. (Clipping every draw, as before session 23, left 59% of goals on the box's edge:
-        28% nearer than 0.12 m and 5% within the success radius, a push solved at reset.)"""
+        block, the first whose goal lies in `region`; if none does (p ≈ 2e-6 by Monte Carlo,
+        experiments/repro/pushgoal.py), the first, clipped to it. (Clipping every draw, as before
+        session 23, left 59% of goals on the box's edge: 28% nearer than 0.12 m and 5% within the
+        success radius, a push solved at reset.)"""
         lo, hi = jnp.asarray(cls.region[0]), jnp.asarray(cls.region[1])
         n = cls.push_candidates
         r = jax.random.uniform(k_r, (n,), minval=cls.push_range[0], maxval=cls.push_range[1])
