@@ -56,6 +56,12 @@ def test_curves_table_picks_the_first_record_at_or_after_each_step(tmp_path):
         assert x.tolist() == steps and y.tolist() == values, key
     assert [len(v) for v in curves.curve(plotted, "learner/alpha3")] == [0, 0]  # a key no record has
     assert curves.plot([run], ["embedding/entropy", "q/online"], ["a"], tmp_path / "c.png").stat().st_size > 0
+    # the window table: per task the mean and range of the chunks' values in (lo, lo + width]
+    (run / "metrics.jsonl").write_text("\n".join(json.dumps(r) for r in plotted) + "\n")
+    rows = curves.windows([run], "return", 200).splitlines()
+    assert rows[2:] == [f"| {run} | 0–0 k | 1 (1–1) / — |", f"| {run} | 0–0 k | 3 (3–3) / 4 (4–4) |"]
+    rows = curves.windows([run], "return", 1000).splitlines()
+    assert rows[2:] == [f"| {run} | 0–1 k | 2 (1–3) / 4 (4–4) |"]
 
 
 def test_fig4_picks_each_methods_points_from_the_alpha3_grid(tmp_path):
@@ -124,7 +130,7 @@ def test_scripted_plan_and_orientation_error_by_hand():
 
 def test_pushgoal_table_before_and_after_the_fix(capsys):
     """pushgoal.py's table: the clipped draws put some goals within the success radius and on the
-    box's edge; push_goal's none; its at-rest returns computed the script's way (reach + place +
+    box's edge; push_goal's only where no candidate was inside (its fallback); its at-rest returns computed the script's way (reach + place +
     success over the episode) stay within their bounds."""
     import pushgoal
 
@@ -136,6 +142,6 @@ def test_pushgoal_table_before_and_after_the_fix(capsys):
     (clip_edge, clip_near, clip_solved), (box_edge, box_near, box_solved) = (
         [float(c[i].rstrip("%")) for i in (1, 2, 3)] for c in cells)
     assert clip_edge > 40 and clip_near > 15 and clip_solved > 2  # 59 / 28 / 5 % at 4 M samples
-    assert box_near == 0.0 and box_solved == 0.0 and box_edge < 0.1
+    assert box_edge < 0.1 and box_near <= box_edge and box_solved <= box_edge  # only a clipped fallback can be near
     box_return = float(cells[1][5].split()[0])
     assert 0 < box_return < 200 * (0.25 + 0.75 * (1 - np.tanh(0.12 / 0.1)))  # every goal at least 0.12 m away

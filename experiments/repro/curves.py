@@ -3,13 +3,17 @@
 
     python experiments/repro/curves.py RUN [RUN ...] [--keys embedding/entropy entropy/policy ...]
                                        [--steps 20000,40000,80000] [--plot OUT.png] [--labels A,B]
+                                       [--window 50000 [--window-key return]]
 
 Reads each run's ``metrics.jsonl`` (one record per compiled chunk) and, for every step in
 ``--steps``, the first record at or after it. A per-task metric (a list) prints as its values
 joined by " / "; ``embedding/kl`` prints the KL between tasks 0 and 1. ``--plot`` also draws
 every key over env steps, one panel a key, one line a run (a per-task metric: the mean over its
 tasks; records without the key, such as chunks with no finished episode for ``return``, and,
-for the learner's keys, chunks that did not learn, are skipped). docs/results.md §4b–c were made with it.
+for the learner's keys, chunks that did not learn, are skipped). ``--window W`` also prints a
+per-task metric (``--window-key``, default ``return``) per window of W env steps: the mean over
+the window's chunks and the range of the chunk values, per task. docs/results.md §4b–c and §4h
+were made with it.
 """
 
 from __future__ import annotations
@@ -53,6 +57,22 @@ def table(runs: list[Path], keys: list[str], steps: list[int]) -> str:
     return "\n".join(rows)
 
 
+def windows(runs: list[Path], key: str, width: int) -> str:
+    """A per-task metric per window (lo, lo + width] of env steps: per task the mean of the chunks'
+    values in it and their range (chunks without a value, e.g. no finished episode, skipped)."""
+    rows = [f"| run | env steps | {key}: mean (min–max) per task |", "| --- | --- | --- |"]
+    for run in runs:
+        steps, vals = series(records(run), key)
+        for lo in range(0, int(steps.max()) if len(steps) else 0, width):
+            v = vals[(steps > lo) & (steps <= lo + width)]
+            cols = [c[np.isfinite(c)] for c in v.T]
+            if not any(len(c) for c in cols):
+                continue
+            cell = " / ".join(f"{c.mean():.4g} ({c.min():.4g}–{c.max():.4g})" if len(c) else "—" for c in cols)
+            rows.append(f"| {run} | {lo // 1000}–{(lo + width) // 1000} k | {cell} |")
+    return "\n".join(rows)
+
+
 def curve(recs: list[dict], key: str) -> tuple[np.ndarray, np.ndarray]:
     """(env steps, values) of one key as `plot` draws it: a per-task metric's mean over the tasks
     that have a value (`plots.series`), ``embedding/kl`` as KL(0 ‖ 1) (`plots.kl_series`); the
@@ -92,11 +112,19 @@ def main(argv=None) -> None:
     p.add_argument("--steps", default="20000,40000,60000,80000,110000")
     p.add_argument("--plot", type=Path, help="also draw the keys over env steps into this PNG")
     p.add_argument("--labels", help="comma-separated legend names of the runs (default: their folder names)")
+    p.add_argument("--window", type=int, default=0, help="also print --window-key per window of this many env steps")
+    p.add_argument("--window-key", default="return", help="the per-task metric of --window (default: return)")
     a = p.parse_args(argv)
     labels = a.labels.split(",") if a.labels else [r.name for r in a.runs]
     if len(labels) != len(a.runs):
         p.error(f"--labels names {len(labels)} runs, {len(a.runs)} were given")
-    print(table(a.runs, a.keys, [int(s) for s in a.steps.split(",") if s]))
+    if a.window < 0:
+        p.error(f"--window must be a positive number of env steps (0: no window table), got {a.window}")
+    steps = [int(s) for s in a.steps.split(",") if s]
+    if steps:  # --steps "": the window table alone
+        print(table(a.runs, a.keys, steps))
+    if a.window:
+        print(windows(a.runs, a.window_key, a.window))
     if a.plot:
         print(f"wrote {plot(a.runs, a.keys, labels, a.plot)}")
 

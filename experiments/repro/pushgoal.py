@@ -3,13 +3,13 @@
 
     python experiments/repro/pushgoal.py [--samples 400000] [--seed 0]
 
-Samples the push task's reset layout (block ~ U(region), goal at distance ~ U(push_range) in a
-uniform direction) two ways: each draw clipped to the workspace box (the code before the fix) and
-`LWall.push_goal` (the first of `push_candidates` draws inside the box). Prints the share of goals
-moved onto the box's edge, nearer than the range's low end and within the success radius, the
-median distance, how often no candidate is inside, and the return of an episode that leaves the
-block where it starts (the pretraining reward 0.25 reach + 0.75 place + success, the hand at its
-home position, episode_length steps).
+Samples the push task's reset layout (block ~ U(region), goal candidates from `LWall.push_draws`)
+two ways: one draw clipped to the workspace box (the code before the fix) and `LWall.push_goal`
+(the first of `push_candidates` draws inside the box). Prints the share of goals moved onto the
+box's edge (for push_goal: the resets with no candidate inside), nearer than the range's low end
+and within the success radius, the median distance, and the return of an episode that leaves the
+block where it starts with the hand at home (the family's pretraining reward, `Family._shaped`,
+times the episode length).
 """
 
 from __future__ import annotations
@@ -21,9 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from skill_mjx import envs
-from skill_mjx.envs.arm_tasks import BLOCK_HALF, LWall, tolerance
-
-HOME_GRIP = np.array([0.45, 0.0, 0.22])  # the grip site at the home pose (docs/arm-tasks.md)
+from skill_mjx.envs.arm_tasks import BLOCK, BLOCK_HALF, GOAL, LWall, tolerance
 
 
 def main(argv=None) -> None:
@@ -33,45 +31,35 @@ def main(argv=None) -> None:
     args = p.parse_args(argv)
     if args.samples < 1:
         p.error(f"--samples must be at least 1, got {args.samples}")
-    steps = envs.make("lwall-pretrain").episode_length
+    env = envs.make("lwall-pretrain")
+    obs0 = env.reset(jax.random.PRNGKey(0), jnp.int32(env.task_names.index("push"))).obs  # the hand at home
     lo, hi = (jnp.asarray(b) for b in LWall.region)
-    k_b, k_r, k_phi = jax.random.split(jax.random.PRNGKey(args.seed), 3)
-    block = jax.random.uniform(k_b, (args.samples, 2), minval=lo, maxval=hi)
-    k_r, k_phi = jax.random.split(k_r, args.samples), jax.random.split(k_phi, args.samples)
-    new = jax.jit(jax.vmap(LWall.push_goal))(block, k_r, k_phi)
-
-    def clipped(block, k_r, k_phi):  # before the fix: one draw, clipped to the box
-        r = jax.random.uniform(k_r, (), minval=LWall.push_range[0], maxval=LWall.push_range[1])
-        phi = jax.random.uniform(k_phi, (), minval=-jnp.pi, maxval=jnp.pi)
-        raw = block + r * jnp.stack([jnp.cos(phi), jnp.sin(phi)])
-        return jnp.clip(raw, lo, hi), jnp.any((raw < lo) | (raw > hi))
-
-    old, moved = jax.jit(jax.vmap(clipped))(block, k_r, k_phi)
-
-    def none_inside(block, k_r, k_phi):  # every candidate of push_goal outside the box
-        n = LWall.push_candidates
-        r = jax.random.uniform(k_r, (n,), minval=LWall.push_range[0], maxval=LWall.push_range[1])
-        phi = jax.random.uniform(k_phi, (n,), minval=-jnp.pi, maxval=jnp.pi)
-        g = block + r[:, None] * jnp.stack([jnp.cos(phi), jnp.sin(phi)], axis=-1)
-        return ~jnp.any(jnp.all((g >= lo) & (g <= hi), axis=-1))
-
-    fallback = jax.jit(jax.vmap(none_inside))(block, k_r, k_phi)
-    block, new, old = (np.asarray(x) for x in (block, new, old))
-    block_xyz = np.c_[block, np.full(len(block), BLOCK_HALF)]
-    reach = 0.25 * np.asarray(tolerance(np.linalg.norm(block_xyz - HOME_GRIP, axis=1), 0.1))
     radius = LWall.thresholds["success_radius"]
+
+    def layouts(key):
+        k_b, k_r, k_phi = jax.random.split(key, 3)
+        block = jax.random.uniform(k_b, (2,), minval=lo, maxval=hi)
+        first, _ = LWall.push_draws(block, k_r, k_phi, 1)  # before the fix: one draw, clipped
+        _, inside = LWall.push_draws(block, k_r, k_phi, LWall.push_candidates)
+        rows = []
+        for goal, edge in ((jnp.clip(first[0], lo, hi), jnp.any(first[0] != jnp.clip(first[0], lo, hi))),
+                           (LWall.push_goal(block, k_r, k_phi), ~inside.any())):
+            obs = obs0.at[BLOCK].set(jnp.append(block, BLOCK_HALF)).at[GOAL].set(jnp.append(goal, BLOCK_HALF))
+            d = jnp.linalg.norm(goal - block)
+            success = (d < radius).astype(jnp.float32)
+            rest = LWall._shaped(obs, tolerance(d, env.family.place_scale), success)  # a step's reward at rest
+            rows.append((edge, d, success, rest))
+        return rows
+
+    out = jax.device_get(jax.jit(jax.vmap(layouts))(jax.random.split(jax.random.PRNGKey(args.seed), args.samples)))
+    steps = env.episode_length
     print(f"| push goal | moved onto the box's edge | nearer than {LWall.push_range[0]} m | within {radius} m "
           "(solved at reset) | median distance (m) | block left at rest: return (of it from success) |")
     print("|---|---|---|---|---|---|")
-    for name, goal, edge in (("clipped (before)", old, float(np.mean(moved))),
-                             ("in the box (push_goal)", new, float(np.mean(fallback)))):
-        d = np.linalg.norm(goal - block, axis=1)
-        success = (d < radius).astype(float)
-        ret = steps * (reach + 0.75 * np.asarray(tolerance(d, LWall.place_scale)) + success)
-        print(f"| {name} | {edge:.2%} | {np.mean(d < LWall.push_range[0]):.2%} | {np.mean(success):.2%} | "
-              f"{np.median(d):.3f} | {ret.mean():.1f} ({steps * success.mean():.1f}) |")
-    print(f"(in the box: the share given is of resets with no candidate inside, clipped; {int(np.sum(fallback))} "
-          f"of {args.samples:,})")
+    for name, (edge, d, success, rest) in zip(("clipped (before)", "in the box (push_goal)"), out):
+        print(f"| {name} | {np.mean(edge):.2%} | {np.mean(d < LWall.push_range[0]):.2%} | {np.mean(success):.2%} | "
+              f"{np.median(d):.3f} | {steps * np.mean(rest):.1f} ({steps * np.mean(success):.1f}) |")
+    print(f"(in the box: resets with no candidate inside, its goal clipped: {int(np.sum(out[1][0]))} of {args.samples:,})")
 
 
 if __name__ == "__main__":

@@ -12,11 +12,11 @@ The controller is a Cartesian impedance law on the `grip` site,
 tau = Jp^T (Kp (x* - x) - Kd v) + Jr^T (Kr e_R - Kdr w), with the hand held pointing down as at
 the home pose (the model compensates the arm's weight itself). The plan is fixed in time: over
 the block's start with the hand open (a block that starts below a table, railpush's rail block on
-the floor beside it, is taken TABLE_SIDE_OFFSET off-centre, away from the table, so that the hand's
-third finger, 3.9 cm to the side of the grip axis, clears the table's edge 1.5 cm from the block),
-down around it, close the fingers, rise, carry to the goal at a height 10 cm above the higher
-of the two (a lift task: straight up to the goal), lower onto the goal and hold. No observation but the block's start and the goal is used, so a failure is
-the plan's, not the task's: what a success shows is that the task can be solved within an
+the floor beside it, is taken TABLE_SIDE_OFFSET off-centre, away from the table, so that the
+fingers clear the table's edge 1.5 cm from the block; `--centred` takes it at its centre), down
+around it, close the fingers, rise, carry to the goal at a height 10 cm above the higher of the
+two (a lift task: straight up to the goal), lower onto the goal and hold. No observation but the
+block's start and the goal is used, so a failure is the plan's, not the task's: what a success shows is that the task can be solved within an
 episode by the arm's torques, and what a solved episode returns (docs/results.md §4f).
 """
 
@@ -41,6 +41,7 @@ CLEARANCE = 0.10  # m: carry height above the higher of block start and goal (wh
 TABLE_SIDE_OFFSET = 0.015  # m: grasp point moved away from a table beside the block (railpush's rail)
 # phase ends (control steps): above (open), down (open), close, rise, carry, lower; then hold
 PHASES = (25, 45, 85, 100, 160, 175)
+PHASE_NAMES = ("above", "down", "close", "rise", "carry", "lower", "hold")
 
 
 def ramp(a, b, s):
@@ -111,9 +112,9 @@ def make_controller(env: arm.ArmEnv):
     return action
 
 
-def run_task(family: str, stage: str, episodes: int, seed: int) -> list[dict]:
+def run_task(family: str, stage: str, episodes: int, seed: int, centred: bool = False) -> list[dict]:
     """Per task id of a family's pretraining or transfer task: return, final and any success,
-    end distance and (railpush) steps with the arm on the table."""
+    end distance and (railpush) steps with the arm on the table, in all and in each plan phase."""
     env = envs.make(family, stage)
     control = make_controller(env)
     table = "table_contact" in env.family.metric_names  # railpush: an arm geom on the table
@@ -121,7 +122,7 @@ def run_task(family: str, stage: str, episodes: int, seed: int) -> list[dict]:
     def episode(key, task):
         state = env.reset(key, task)
         start, goal = state.obs[BLOCK], state.obs[GOAL]
-        offset = grasp_offset(env.family, start)
+        offset = jnp.zeros(2) if centred else grasp_offset(env.family, start)
 
         def step(state, t):
             target, fingers = plan(t, start, goal, offset)
@@ -130,9 +131,10 @@ def run_task(family: str, stage: str, episodes: int, seed: int) -> list[dict]:
             return state, (state.reward, state.metrics["success"], state.metrics["goal_distance"], touch)
 
         _, (reward, success, dist, touch) = jax.lax.scan(step, state, jnp.arange(env.episode_length))
-        return reward.sum(), success[-1], success.max(), dist[-1], touch.sum()
+        return reward.sum(), success[-1], success.max(), dist[-1], touch
 
     run = jax.jit(jax.vmap(episode))
+    edges = (0, *PHASES, env.episode_length)
     out = []
     for task, task_name in enumerate(env.task_names):
         keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), task), episodes)
@@ -149,7 +151,10 @@ def run_task(family: str, stage: str, episodes: int, seed: int) -> list[dict]:
                 "success_final": float(np.mean(final)),
                 "success_ever": float(np.mean(ever)),
                 "end_distance_median": float(np.median(dist)),
-                "table_contact_steps_mean": float(np.mean(touch)) if table else None,
+                "table_contact_steps_mean": float(np.mean(touch.sum(1))) if table else None,
+                "table_contact_steps_by_phase": (
+                    {name: float(np.mean(touch[:, a:b].sum(1))) for name, a, b in zip(PHASE_NAMES, edges, edges[1:])}
+                    if table else None),
                 "seconds": round(time.time() - t0, 1),
             }
         )
@@ -162,12 +167,13 @@ def main(argv=None) -> None:
     p.add_argument("--episodes", type=int, default=16, help="episodes per task (one vmapped batch)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", help="also write the rows to this JSON file")
+    p.add_argument("--centred", action="store_true", help="grasp every block at its centre (no table-side offset)")
     args = p.parse_args(argv)
     if args.episodes < 1:
         p.error(f"--episodes must be at least 1, got {args.episodes}")
     rows = []
     for stage in ("pretrain", "transfer"):
-        rows += run_task(args.family, stage, args.episodes, args.seed)
+        rows += run_task(args.family, stage, args.episodes, args.seed, args.centred)
     print("| task | episodes | return mean (min–max) | success at end | success ever | end distance median (m) "
           "| steps with the arm on the table (mean) |")
     print("|---|---|---|---|---|---|---|")
@@ -178,6 +184,10 @@ def main(argv=None) -> None:
             f"{r['success_ever']:.2f} | {r['end_distance_median']:.3f} | "
             f"{'—' if r['table_contact_steps_mean'] is None else round(r['table_contact_steps_mean'], 1)} |"
         )
+    for r in rows:
+        if r["table_contact_steps_by_phase"] is not None:
+            phases = ", ".join(f"{k} {v:.1f}" for k, v in r["table_contact_steps_by_phase"].items())
+            print(f"{r['task']}: steps with the arm on the table by plan phase (mean): {phases}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)

@@ -198,19 +198,24 @@ class LWall(Family):
         return self._write(data, jnp.append(start, BLOCK_HALF), yaw_quat(yaw), mocap)
 
     @classmethod
-    def push_goal(cls, block, k_r, k_phi):
-        """The push goal: push_candidates draws of (distance ~ U(push_range), uniform angle) from the
-        block, the first whose goal lies in `region`; if none does (p ≈ 2e-6 by Monte Carlo,
-        experiments/repro/pushgoal.py), the first, clipped to it. (Clipping every draw, as before
-        session 23, left 59% of goals on the box's edge: 28% nearer than 0.12 m and 5% within the
-        success radius, a push solved at reset.)"""
+    def push_draws(cls, block, k_r, k_phi, n):
+        """n goal candidates (n, 2) for a block at `block` (xy): distance ~ U(push_range), uniform
+        angle; and which of them lie in `region` (n,)."""
         lo, hi = jnp.asarray(cls.region[0]), jnp.asarray(cls.region[1])
-        n = cls.push_candidates
         r = jax.random.uniform(k_r, (n,), minval=cls.push_range[0], maxval=cls.push_range[1])
         phi = jax.random.uniform(k_phi, (n,), minval=-jnp.pi, maxval=jnp.pi)
         goals = block + r[:, None] * jnp.stack([jnp.cos(phi), jnp.sin(phi)], axis=-1)
-        inside = jnp.all((goals >= lo) & (goals <= hi), axis=-1)
+        return goals, jnp.all((goals >= lo) & (goals <= hi), axis=-1)
+
+    @classmethod
+    def push_goal(cls, block, k_r, k_phi):
+        """The push goal: the first of push_candidates draws (`push_draws`) that lies in `region`;
+        if none does (p ≈ 3e-6 by Monte Carlo, experiments/repro/pushgoal.py), the first, clipped
+        to it. (Clipping every draw, as before session 23, left 59% of goals on the box's edge:
+        28% nearer than 0.12 m and 5% within the success radius, a push solved at reset.)"""
+        goals, inside = cls.push_draws(block, k_r, k_phi, cls.push_candidates)
         first = jnp.argmax(inside)  # 0 when none is inside
+        lo, hi = jnp.asarray(cls.region[0]), jnp.asarray(cls.region[1])
         return jnp.where(inside.any(), goals[first], jnp.clip(goals[0], lo, hi))
 
     def evaluate(self, data, obs, mode, touch):
