@@ -63,7 +63,8 @@ class Background:
         # programs are in the persistent compile cache, so the runs started after it (and the
         # campaign's) load them instead of compiling them side by side on a cold cache.
         self.proc.wait_progress(1)
-        self.signalled = {sig: (root / sig.name, soak.Proc(soak.pretrain_args(root / sig.name, 50)))
+        # eval_every past the run's end: no scheduled evaluation, so any evaluation is the stop's
+        self.signalled = {sig: (root / sig.name, soak.Proc(soak.pretrain_args(root / sig.name, 50, "eval_every=100000")))
                           for sig in (signal.SIGTERM, signal.SIGINT)}
         self._watchers = [threading.Thread(target=self._stop_after, args=(sig, proc, 2), daemon=True)
                           for sig, (_, proc) in self.signalled.items()]
@@ -133,7 +134,9 @@ def test_sigkill_at_any_moment_resumes_and_matches_uninterrupted_run(tmp_path, b
 
 def test_sigterm_and_sigint_save_and_exit_cleanly(background, target):
     """Each signal, sent after the 2nd chunk of a 50-chunk run, ends the running chunk, saves a checkpoint
-    there, prints "stopped by signal" and exits 0; the metrics files end at that chunk."""
+    there, prints "stopped by signal" and exits 0; the metrics files end at that chunk. SIGINT then
+    evaluates the stopped policy (one record in eval.jsonl at that chunk, not counted in the checkpoint);
+    SIGTERM does not (the runs schedule no evaluation)."""
     for sig, (run, proc) in background.signalled.items():
         rc = proc.finish(600)
         assert rc == 0, proc.describe()
@@ -145,6 +148,14 @@ def test_sigterm_and_sigint_save_and_exit_cleanly(background, target):
         _, meta = restore_step(run, target, chunk * soak.CHUNK)
         assert meta["extra"]["chunk"] == chunk
         assert len(read_jsonl(run / "metrics.jsonl")) == chunk
+        evals = read_jsonl(run / "eval.jsonl") if (run / "eval.jsonl").exists() else []
+        if sig == signal.SIGINT:
+            assert [e["env_steps"] for e in evals] == [chunk * soak.CHUNK], evals
+            assert len(evals[0]["success"]) == 2 and all(0 <= v <= 1 for v in evals[0]["success"]), evals
+            assert any(line.startswith("final eval success ") for line in proc.out), proc.describe()
+        else:
+            assert evals == [], evals
+        assert meta["extra"]["evals"] == 0  # the stop's evaluation comes after the checkpoint
         assert not [line for line in proc.err if line.strip()], proc.describe()
 
 

@@ -416,7 +416,16 @@ def train(
             if not failed:  # after a failure it stays quiet (see _quiet_abandoned_writes)
                 absl_logger.setLevel(level)
 
+    def run_eval(steps: int) -> str:
+        ev = jax.device_get(evaluate(one(state.params), one(state.norm), eval_key))
+        ev_record = to_python({"env_steps": steps, "success": ev["success"], "return": ev["return"]})
+        evals.append(ev_record)
+        if eval_writer:
+            eval_writer.write(ev_record)
+        return "eval success " + " ".join(f"{s:.2f}" for s in ev_record["success"])
+
     interrupted = time_limited = False
+    stop_signal = None
     t_loop = time.perf_counter()
     with _StopFlag() as stop:
         for c in range(start_chunk, n_chunks):
@@ -440,12 +449,7 @@ def train(
             time_limited = out_of_time(config, t_loop) and c + 1 < n_chunks  # every process stops after the same chunk
             last = c + 1 == n_chunks or time_limited
             if lead and ((c + 1) % eval_period == 0 or last):
-                ev = jax.device_get(evaluate(one(state.params), one(state.norm), eval_key))
-                ev_record = to_python({"env_steps": steps, "success": ev["success"], "return": ev["return"]})
-                evals.append(ev_record)
-                if eval_writer:
-                    eval_writer.write(ev_record)
-                last_eval = "eval success " + " ".join(f"{s:.2f}" for s in ev_record["success"])
+                last_eval = run_eval(steps)
             if verbose:
                 progress.report(steps, record["env_steps_per_s"] if c > start_chunk else None, record["return"],
                                 record["success"], last_eval)
@@ -458,11 +462,21 @@ def train(
                           "final evaluation and checkpoint saved", flush=True)
                 break
             if stopping:
-                interrupted = True
+                interrupted, stop_signal = True, stop.signal
                 if verbose:
                     by = f"signal {stop.signal}" if stop.signal is not None else "a signal to another process"
                     print(f"stopped by {by} after chunk {c + 1}; checkpoint saved", flush=True)
                 break
+    # A SIGINT (Ctrl-C, `timeout -s INT`) stop also evaluates the stopped policy, after the checkpoint
+    # and outside the signal handler, so a second Ctrl-C skips it (the CLI's one-line interrupt). It is
+    # not in the checkpoint's count of evaluations: a resumed run drops it and evaluates on schedule.
+    # SIGTERM (a scheduler's preemption) exits at once.
+    if lead and stop_signal == signal.SIGINT and not (evals and evals[-1]["env_steps"] == steps):
+        if verbose:
+            print(f"evaluating the policy at chunk {c + 1} (Ctrl-C again skips it)", flush=True)
+        line = run_eval(steps)
+        if verbose:
+            print(f"final {line} ({steps:,} env steps)", flush=True)
     return RunResult(learner, state, history, evals, run_dir, interrupted, time_limited)
 
 
