@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """A scripted grasp-and-carry controller on the arm tasks: can the arm solve them, and what return does solving earn?
 
-    python experiments/repro/scripted.py --family springwall [--episodes 16] [--seed 0] [--json OUT]
+    python experiments/repro/scripted.py --family springwall [--episodes 16] [--seed 0] [--json OUT] [--zero]
 
 Runs the real task (`skill_mjx.envs.arm.ArmEnv`, MJX, its own reset distribution, rewards and
 success test; no learner) under a hand-written controller and prints, per task of the family's
@@ -18,6 +18,9 @@ around it, close the fingers, rise, carry to the goal at a height 10 cm above th
 two (a lift task: straight up to the goal), lower onto the goal and hold. No observation but the
 block's start and the goal is used, so a failure is the plan's, not the task's: what a success shows is that the task can be solved within an
 episode by the arm's torques, and what a solved episode returns (docs/results.md §4f).
+
+`--zero` runs the zero action instead (no torque beyond the model's own gravity compensation, the
+fingers' command 0): the return of an arm that does nothing, the level a learning curve starts from.
 """
 
 from __future__ import annotations
@@ -112,9 +115,10 @@ def make_controller(env: arm.ArmEnv):
     return action
 
 
-def run_task(family: str, stage: str, episodes: int, seed: int, centred: bool = False) -> list[dict]:
+def run_task(family: str, stage: str, episodes: int, seed: int, centred: bool = False, zero: bool = False) -> list[dict]:
     """Per task id of a family's pretraining or transfer task: return, final and any success,
-    end distance and (railpush) steps with the arm on the table, in all and in each plan phase."""
+    end distance and (railpush) steps with the arm on the table, in all and in each plan phase;
+    under the plan, or under the zero action when `zero`."""
     env = envs.make(family, stage)
     control = make_controller(env)
     table = "table_contact" in env.family.metric_names  # railpush: an arm geom on the table
@@ -126,7 +130,8 @@ def run_task(family: str, stage: str, episodes: int, seed: int, centred: bool = 
 
         def step(state, t):
             target, fingers = plan(t, start, goal, offset)
-            state = env.step(state, control(state.pipeline_state, target, fingers))
+            act = jnp.zeros(env.action_size) if zero else control(state.pipeline_state, target, fingers)
+            state = env.step(state, act)
             touch = state.metrics["table_contact"] if table else jnp.zeros(())
             return state, (state.reward, state.metrics["success"], state.metrics["goal_distance"], touch)
 
@@ -168,12 +173,13 @@ def main(argv=None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", help="also write the rows to this JSON file")
     p.add_argument("--centred", action="store_true", help="grasp every block at its centre (no table-side offset)")
+    p.add_argument("--zero", action="store_true", help="the zero action instead of the plan: the return of doing nothing")
     args = p.parse_args(argv)
     if args.episodes < 1:
         p.error(f"--episodes must be at least 1, got {args.episodes}")
     rows = []
     for stage in ("pretrain", "transfer"):
-        rows += run_task(args.family, stage, args.episodes, args.seed, args.centred)
+        rows += run_task(args.family, stage, args.episodes, args.seed, args.centred, args.zero)
     print("| task | episodes | return mean (min–max) | success at end | success ever | end distance median (m) "
           "| steps with the arm on the table (mean) |")
     print("|---|---|---|---|---|---|---|")
@@ -185,7 +191,7 @@ def main(argv=None) -> None:
             f"{'—' if r['table_contact_steps_mean'] is None else round(r['table_contact_steps_mean'], 1)} |"
         )
     for r in rows:
-        if r["table_contact_steps_by_phase"] is not None:
+        if r["table_contact_steps_by_phase"] is not None and not args.zero:  # the phases are the plan's
             phases = ", ".join(f"{k} {v:.1f}" for k, v in r["table_contact_steps_by_phase"].items())
             print(f"{r['task']}: steps with the arm on the table by plan phase (mean): {phases}")
     if args.json:
