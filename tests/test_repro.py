@@ -129,9 +129,9 @@ def test_scripted_plan_and_orientation_error_by_hand():
 
 
 def test_pushgoal_table_before_and_after_the_fix(capsys):
-    """pushgoal.py's table: the clipped draws put some goals within the success radius and on the
-    box's edge; push_goal's only where no candidate was inside (its fallback); its at-rest returns computed the script's way (reach + place +
-    success over the episode) stay within their bounds."""
+    """pushgoal.py's table: the clipped draws put goals on the box's edge, nearer than 0.12 m and
+    within the success radius; push_goal only where no candidate was inside (its fallback), and its
+    at-rest return stays below the bound of a goal 0.12 m away."""
     import pushgoal
 
     pushgoal.main(["--samples", "20000", "--seed", "3"])

@@ -425,7 +425,6 @@ def train(
         return "eval success " + " ".join(f"{s:.2f}" for s in ev_record["success"])
 
     interrupted = time_limited = False
-    stop_signal = None
     t_loop = time.perf_counter()
     with _StopFlag() as stop:
         for c in range(start_chunk, n_chunks):
@@ -462,7 +461,7 @@ def train(
                           "final evaluation and checkpoint saved", flush=True)
                 break
             if stopping:
-                interrupted, stop_signal = True, stop.signal
+                interrupted = True
                 if verbose:
                     by = f"signal {stop.signal}" if stop.signal is not None else "a signal to another process"
                     print(f"stopped by {by} after chunk {c + 1}; checkpoint saved", flush=True)
@@ -471,7 +470,7 @@ def train(
     # and outside the signal handler, so a second Ctrl-C skips it (the CLI's one-line interrupt). It is
     # not in the checkpoint's count of evaluations: a resumed run drops it and evaluates on schedule.
     # SIGTERM (a scheduler's preemption) exits at once.
-    if lead and stop_signal == signal.SIGINT and not (evals and evals[-1]["env_steps"] == steps):
+    if lead and interrupted and stop.signal == signal.SIGINT and not (evals and evals[-1]["env_steps"] == steps):
         if verbose:
             print(f"evaluating the policy at chunk {c + 1} (Ctrl-C again skips it)", flush=True)
         line = run_eval(steps)
