@@ -118,7 +118,7 @@ def make_controller(env: arm.ArmEnv):
 def run_task(family: str, stage: str, episodes: int, seed: int, centred: bool = False, zero: bool = False) -> list[dict]:
     """Per task id of a family's pretraining or transfer task: return, final and any success,
     end distance and (railpush) steps with the arm on the table, in all and in each plan phase;
-    under the plan, or under the zero action when `zero`."""
+    under the plan, or under the zero action when `zero` (which follows no plan: no phases)."""
     env = envs.make(family, stage)
     control = make_controller(env)
     table = "table_contact" in env.family.metric_names  # railpush: an arm geom on the table
@@ -129,8 +129,10 @@ def run_task(family: str, stage: str, episodes: int, seed: int, centred: bool = 
         offset = jnp.zeros(2) if centred else grasp_offset(env.family, start)
 
         def step(state, t):
-            target, fingers = plan(t, start, goal, offset)
-            act = jnp.zeros(env.action_size) if zero else control(state.pipeline_state, target, fingers)
+            if zero:  # no plan traced: the phases below are the plan's, so a zero run reports none
+                act = jnp.zeros(env.action_size)
+            else:
+                act = control(state.pipeline_state, *plan(t, start, goal, offset))
             state = env.step(state, act)
             touch = state.metrics["table_contact"] if table else jnp.zeros(())
             return state, (state.reward, state.metrics["success"], state.metrics["goal_distance"], touch)
@@ -159,7 +161,7 @@ def run_task(family: str, stage: str, episodes: int, seed: int, centred: bool = 
                 "table_contact_steps_mean": float(np.mean(touch.sum(1))) if table else None,
                 "table_contact_steps_by_phase": (
                     {name: float(np.mean(touch[:, a:b].sum(1))) for name, a, b in zip(PHASE_NAMES, edges, edges[1:])}
-                    if table else None),
+                    if table and not zero else None),
                 "seconds": round(time.time() - t0, 1),
             }
         )
@@ -191,7 +193,7 @@ def main(argv=None) -> None:
             f"{'—' if r['table_contact_steps_mean'] is None else round(r['table_contact_steps_mean'], 1)} |"
         )
     for r in rows:
-        if r["table_contact_steps_by_phase"] is not None and not args.zero:  # the phases are the plan's
+        if r["table_contact_steps_by_phase"] is not None:  # the plan's phases (None under --zero)
             phases = ", ".join(f"{k} {v:.1f}" for k, v in r["table_contact_steps_by_phase"].items())
             print(f"{r['task']}: steps with the arm on the table by plan phase (mean): {phases}")
     if args.json:

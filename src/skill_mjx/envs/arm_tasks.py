@@ -198,10 +198,15 @@ class LWall(Family):
         return self._write(data, jnp.append(start, BLOCK_HALF), yaw_quat(yaw), mocap)
 
     @classmethod
+    def region_bounds(cls):
+        """`region`'s lower and upper xy corners as arrays (2,)."""
+        return jnp.asarray(cls.region[0]), jnp.asarray(cls.region[1])
+
+    @classmethod
     def push_draws(cls, block, k_r, k_phi, n):
         """n goal candidates (n, 2) for a block at `block` (xy): distance ~ U(push_range), uniform
         angle; and which of them lie in `region` (n,)."""
-        lo, hi = jnp.asarray(cls.region[0]), jnp.asarray(cls.region[1])
+        lo, hi = cls.region_bounds()
         r = jax.random.uniform(k_r, (n,), minval=cls.push_range[0], maxval=cls.push_range[1])
         phi = jax.random.uniform(k_phi, (n,), minval=-jnp.pi, maxval=jnp.pi)
         goals = block + r[:, None] * jnp.stack([jnp.cos(phi), jnp.sin(phi)], axis=-1)
@@ -215,8 +220,7 @@ class LWall(Family):
         28% nearer than 0.12 m and 5% within the success radius, a push solved at reset.)"""
         goals, inside = cls.push_draws(block, k_r, k_phi, cls.push_candidates)
         first = jnp.argmax(inside)  # 0 when none is inside
-        lo, hi = jnp.asarray(cls.region[0]), jnp.asarray(cls.region[1])
-        return jnp.where(inside.any(), goals[first], jnp.clip(goals[0], lo, hi))
+        return jnp.where(inside.any(), goals[first], jnp.clip(goals[0], *cls.region_bounds()))
 
     def evaluate(self, data, obs, mode, touch):
         block, goal = obs[BLOCK], obs[GOAL]
