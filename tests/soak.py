@@ -25,7 +25,6 @@ import argparse
 import csv
 import io
 import json
-import os
 import random
 import re
 import signal
@@ -36,27 +35,14 @@ import time
 import warnings
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-# Same sizes as tests/test_pipeline.py (shared compile cache); one chunk = 25 iterations x 4 envs = 100 env steps.
-TINY = ["num_envs=4", "batch_size=8", "seq_len=4", "history=2", "chunk_iters=25", "learning_starts=40",
-        "replay_capacity=2000", "policy_hidden=[32,32]", "q_hidden=[32,32]", "inference_hidden=[32,32]",
-        "eval_episodes=1", "eval_samples=2", "eval_every=200"]
-CHUNK = 100
+from helpers import CHUNK, ROOT, TINY, subprocess_env
+
 TASK = "pointmass-leftright"
 TIMING = ("chunk_seconds", "env_steps_per_s")
 MODES = ("startup", "chunk", "save", "prune")
 RESUMING = re.compile(r"^resuming .* from checkpoint (\d+) \(chunk (\d+)\)$")
 STOPPED = re.compile(r"^stopped by signal (\d+) after chunk (\d+); checkpoint saved$")
 PROGRESS = re.compile(r"^\[\s*[\d.]+%\] steps ([\d,]+)/")
-
-
-def subprocess_env() -> dict:
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
-    # The same persistent compile cache as the test session (tests/conftest.py), so restarts reuse programs.
-    env.setdefault("JAX_COMPILATION_CACHE_DIR", str(ROOT / ".jax_cache"))
-    env.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
-    env.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
-    return env
 
 
 def pretrain_args(run_dir: Path, chunks: int, *extra: str) -> list[str]:

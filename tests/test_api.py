@@ -16,21 +16,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from helpers import ROOT, tiny_config
 import skill_mjx
 from skill_mjx import api, envs, evaluate_cli, tblog
-from skill_mjx.config import Config, from_dict, parse_overrides
 from skill_mjx.train import train, write_run_config
 
-ROOT = Path(__file__).resolve().parents[1]
-# the settings of tests/test_pipeline.py, so the compiled chunks are shared through the cache
-TINY = ["num_envs=4", "batch_size=8", "seq_len=4", "history=2", "chunk_iters=25", "learning_starts=40",
-        "replay_capacity=2000", "policy_hidden=[32,32]", "q_hidden=[32,32]", "inference_hidden=[32,32]",
-        "eval_episodes=1", "eval_samples=2", "eval_every=200"]
 _RUNS: dict = {}
-
-
-def tiny_config(**kw) -> Config:
-    return from_dict({**parse_overrides(TINY), **kw}, Config(task="pointmass-leftright"))
 
 
 def tiny_pretrain(tmp_path_factory) -> Path:

@@ -33,7 +33,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import soak
-from helpers import in_process_cli
+from helpers import in_process_cli, subprocess_env
 from skill_mjx import checkpoint, cli, config, envs, learner as learner_mod
 from skill_mjx.config import Config, ConfigError
 from skill_mjx.envs import VmapEnv
@@ -647,7 +647,7 @@ def test_fuzz_cli_invalid_input_end_to_end(argv, tmp_path_factory):
     procs = []
     for i, (argv, env, _) in enumerate(cases):
         runs = tmp / f"runs{i}"
-        env = dict(soak.subprocess_env(), **env)
+        env = dict(subprocess_env(), **env)
         procs.append((runs, subprocess.Popen([sys.executable, "-m", "skill_mjx", *argv, f"run_dir={runs}"], cwd=ROOT,
                                              env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)))
     for (argv, _, message), (runs, p) in zip(cases, procs):

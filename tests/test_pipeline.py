@@ -1,41 +1,19 @@
 """Pretrain -> checkpoint -> resume / transfer, sweeps and the CLI's bad-input path."""
 
 import json
-import os
 import shutil
-import subprocess
-import sys
-from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
 import yaml
 
-from helpers import cli_here
+from helpers import CHUNK, TINY, cli_here, run_module, tiny_config
 from skill_mjx import checkpoint
 from skill_mjx.config import Config
 from skill_mjx.learner import hparams_from
 from skill_mjx.train import train
 from skill_mjx.transfer import load_skills, run_transfer
-
-TINY = ["num_envs=4", "batch_size=8", "seq_len=4", "history=2", "chunk_iters=25", "learning_starts=40",
-        "replay_capacity=2000", "policy_hidden=[32,32]", "q_hidden=[32,32]", "inference_hidden=[32,32]",
-        "eval_episodes=1", "eval_samples=2", "eval_every=200"]
-CHUNK = 100  # env steps per chunk: 25 iterations x 4 envs
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def cli(*args, cwd=None):
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
-    return subprocess.run([sys.executable, "-m", "skill_mjx", *args], capture_output=True, text=True, cwd=cwd or ROOT, env=env)
-
-
-def _tiny(**kw):
-    from skill_mjx.config import from_dict, parse_overrides
-
-    return from_dict({**parse_overrides(TINY), **kw}, Config(task="pointmass-leftright"))
-
 
 def _leaves(tree):
     return [np.asarray(x) for x in jax.tree.leaves(tree)]
@@ -49,7 +27,7 @@ def _strip(records):
 def pretrained(tmp_path_factory):
     """A tiny point-mass pretraining run of 4 chunks, through the CLI."""
     root = tmp_path_factory.mktemp("runs")
-    res = cli("pretrain", "--task", "pointmass", *TINY, "total_env_steps=400", f"run_dir={root}", "run_name=pre")
+    res = run_module("pretrain", "--task", "pointmass", *TINY, "total_env_steps=400", f"run_dir={root}", "run_name=pre")
     assert res.returncode == 0, res.stderr
     return root / "pre"
 
@@ -58,10 +36,10 @@ def test_resume_in_new_process_is_bit_identical(tmp_path, pretrained):
     straight = yaml.safe_load((pretrained / "config.yaml").read_text())
     assert straight["total_env_steps"] == 400
     # half the run, then a new process resumes it to the full length
-    res = cli("pretrain", "--task", "pointmass", *TINY, "total_env_steps=200", f"run_dir={tmp_path}", "run_name=half")
+    res = run_module("pretrain", "--task", "pointmass", *TINY, "total_env_steps=200", f"run_dir={tmp_path}", "run_name=half")
     assert res.returncode == 0, res.stderr
     assert checkpoint.list_checkpoints(tmp_path / "half") == [200]
-    res = cli("pretrain", "--resume", "--run", str(tmp_path / "half"), "total_env_steps=400")
+    res = run_module("pretrain", "--resume", "--run", str(tmp_path / "half"), "total_env_steps=400")
     assert res.returncode == 0, res.stderr
     assert "resuming" in res.stdout
     cfg = Config(**{**straight, "policy_hidden": tuple(straight["policy_hidden"]), "q_hidden": tuple(straight["q_hidden"]),
@@ -91,7 +69,7 @@ def test_resume_refuses_to_change_the_architecture(pretrained):
 def test_transfer_keeps_frozen_policy_bit_identical(tmp_path, pretrained):
     skills_before, pre_cfg = load_skills(pretrained)
     before = _leaves(skills_before.policy)
-    cfg = _tiny(total_env_steps=1000, z_period=10, history=0, run_dir=str(tmp_path), run_name="transfer")
+    cfg = tiny_config(total_env_steps=1000, z_period=10, history=0, run_dir=str(tmp_path), run_name="transfer")
     result, skills = run_transfer(cfg, "pointmass", "ours", str(pretrained), verbose=False)
     assert result.history[-1]["updates"] > 0
     info = json.loads((result.run_dir / "transfer.json").read_text())  # what load/plot/eval read back
@@ -110,7 +88,7 @@ def test_transfer_cli_scratch_and_method_checks(tmp_path, pretrained):
     run_transfer is test_transfer_keeps_frozen_policy_bit_identical, the same code below the CLI."""
     res = cli_here("transfer", "--task", "pointmass", "--method", "taskid", "--ckpt", str(pretrained))
     assert res.returncode == 2 and "needs skills pretrained with embedding=taskid" in res.stderr
-    res = cli("transfer", "--task", "pointmass", "--method", "scratch", *TINY, "total_env_steps=500",
+    res = run_module("transfer", "--task", "pointmass", "--method", "scratch", *TINY, "total_env_steps=500",
               f"run_dir={tmp_path}", "run_name=s")
     assert res.returncode == 0, res.stderr
     info = json.loads((tmp_path / "s" / "transfer.json").read_text())
@@ -124,7 +102,7 @@ def test_sweep_one_point_per_axis(tmp_path):
         "total_env_steps": 200, "run_dir": str(tmp_path), "run_name": "sw",
         "grid": {"alpha1": ["1e-2"], "alpha2": [0.0, 0.01], "alpha3": [0.05], "seed": [0]},  # "1e-2": YAML's string
     }))
-    res = cli("sweep", "--exp", str(sweep))
+    res = run_module("sweep", "--exp", str(sweep))
     assert res.returncode == 0, res.stderr
     points = json.loads((tmp_path / "sw" / "points.json").read_text())
     assert [p["point"]["alpha2"] for p in points] == [0.0, 0.01]
@@ -149,7 +127,7 @@ UNKNOWN_TASK = ["pretrain", "--task", "pointmas"]  # the bad-input case run as a
 ])
 def test_bad_input_is_one_line_and_writes_nothing(tmp_path, args, message):
     # the unknown task through `python -m skill_mjx`, the others through cli.main in this process
-    run = cli if args == UNKNOWN_TASK else cli_here
+    run = run_module if args == UNKNOWN_TASK else cli_here
     res = run(*args, *([f"run_dir={tmp_path}"] if args[0] == "pretrain" else []))
     assert res.returncode == 2, res.stdout + res.stderr
     lines = res.stderr.strip().splitlines()
@@ -195,9 +173,9 @@ def test_transfer_sweep_points_equal_single_transfers(tmp_path, pretrained):
     from skill_mjx.train import train
     from skill_mjx.transfer import run_transfer_sweep
 
-    pre2 = train(_tiny(task=envs.resolve("pointmass"), seed=1, total_env_steps=400, run_dir=str(tmp_path), run_name="pre2"),
+    pre2 = train(tiny_config(task=envs.resolve("pointmass"), seed=1, total_env_steps=400, run_dir=str(tmp_path), run_name="pre2"),
                  verbose=False).run_dir
-    cfg = _tiny(total_env_steps=400, z_period=10, history=0, run_dir=str(tmp_path))
+    cfg = tiny_config(total_env_steps=400, z_period=10, history=0, run_dir=str(tmp_path))
     run_dir, summary, states = run_transfer_sweep(cfg.replace(run_name="tsw"), "pointmass", "ours",
                                                   [pretrained, pre2], seeds=[3, 4], verbose=False)
     assert [p["point"] for p in summary] == [{"seed": 3, "ckpt": str(pretrained)}, {"seed": 4, "ckpt": str(pre2)}]
@@ -230,7 +208,7 @@ def test_skills_export_stands_in_for_its_run(tmp_path, pretrained):
 
     source = tmp_path / "source"  # a copy of the run, deleted once exported: the export stands alone
     shutil.copytree(pretrained, source)
-    res = cli("export", "--run", str(source), "--to", str(tmp_path / "skills"))
+    res = run_module("export", "--run", str(source), "--to", str(tmp_path / "skills"))
     assert res.returncode == 0, res.stderr
     shutil.rmtree(source)
     dest = tmp_path / "skills"
@@ -247,7 +225,7 @@ def test_skills_export_stands_in_for_its_run(tmp_path, pretrained):
     assert a.nets == b.nets
     for x, y in zip(_leaves((a.policy, a.embedding, a.inference, a.norm)), _leaves((b.policy, b.embedding, b.inference, b.norm))):
         np.testing.assert_array_equal(x, y)
-    cfg = _tiny(total_env_steps=400, z_period=10, history=0, run_dir=str(tmp_path))
+    cfg = tiny_config(total_env_steps=400, z_period=10, history=0, run_dir=str(tmp_path))
     _, summary, states = run_transfer_sweep(cfg.replace(run_name="tsw"), "pointmass", "ours", [pretrained, dest],
                                             seeds=[3, 3], verbose=False)
     for x in _leaves(states.params):
@@ -293,7 +271,7 @@ def test_skills_export_refuses_bad_input_and_leaves_nothing(tmp_path, pretrained
 def test_time_limit_stops_after_a_chunk_and_the_run_resumes(tmp_path):
     """time_limit_s: the loop stops after the chunk that passes it, with a final evaluation and
     checkpoint there; resuming without the limit goes on to total_env_steps."""
-    cfg = _tiny(total_env_steps=3 * CHUNK, eval_every=0, time_limit_s=1e-6, run_dir=str(tmp_path), run_name="capped")
+    cfg = tiny_config(total_env_steps=3 * CHUNK, eval_every=0, time_limit_s=1e-6, run_dir=str(tmp_path), run_name="capped")
     res = train(cfg, verbose=False)
     assert res.time_limited and not res.interrupted
     assert [r["env_steps"] for r in res.history] == [CHUNK]
