@@ -26,14 +26,19 @@ def tiny_config(**kw):
     return from_dict({**parse_overrides(TINY), **kw}, Config(task="pointmass-leftright"))
 
 
+# The test session's environment (tests/conftest.py sets it under pytest, where a variable is not
+# already set): one persistent compile cache (CI on 2 cores compiles slowly) and one XLA thread.
+SESSION_ENV = {
+    "JAX_COMPILATION_CACHE_DIR": str(ROOT / ".jax_cache"),
+    "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
+    "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+}
+
+
 def subprocess_env() -> dict:
-    """The environment of a `python -m skill_mjx` child: CPU, and the test session's compile cache
-    and XLA threads (tests/conftest.py sets them under pytest; the soak, run alone, gets them here)."""
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
-    env.setdefault("JAX_COMPILATION_CACHE_DIR", str(ROOT / ".jax_cache"))
-    env.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
-    env.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
-    return env
+    """The environment of a `python -m skill_mjx` child: CPU and SESSION_ENV (what is already set,
+    as under pytest, is kept; the soak, run alone, gets SESSION_ENV here), so restarts reuse programs."""
+    return {**SESSION_ENV, **os.environ, "JAX_PLATFORMS": "cpu"}
 
 
 def run_module(*args: str, cwd=None) -> subprocess.CompletedProcess:

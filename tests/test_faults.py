@@ -33,7 +33,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import soak
-from helpers import in_process_cli, subprocess_env
+from helpers import ROOT, in_process_cli, subprocess_env
 from skill_mjx import checkpoint, cli, config, envs, learner as learner_mod
 from skill_mjx.config import Config, ConfigError
 from skill_mjx.envs import VmapEnv
@@ -41,7 +41,6 @@ from skill_mjx.envs.scene import UnsafeSceneError, load_model
 from skill_mjx.learner import hparams_from, make_train_step
 from skill_mjx.metrics import read_jsonl
 
-ROOT = Path(__file__).resolve().parents[1]
 REF_CHUNKS = 12  # the reference run: 12 chunks of 100 env steps, a checkpoint after each, all kept
 SEED = int(os.environ.get("SKILL_MJX_FAULT_SEED", random.SystemRandom().randrange(2**31)))
 

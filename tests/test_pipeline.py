@@ -89,7 +89,7 @@ def test_transfer_cli_scratch_and_method_checks(tmp_path, pretrained):
     res = cli_here("transfer", "--task", "pointmass", "--method", "taskid", "--ckpt", str(pretrained))
     assert res.returncode == 2 and "needs skills pretrained with embedding=taskid" in res.stderr
     res = run_module("transfer", "--task", "pointmass", "--method", "scratch", *TINY, "total_env_steps=500",
-              f"run_dir={tmp_path}", "run_name=s")
+                     f"run_dir={tmp_path}", "run_name=s")
     assert res.returncode == 0, res.stderr
     info = json.loads((tmp_path / "s" / "transfer.json").read_text())
     assert info == {"family": "pointmass", "method": "scratch", "ckpt": None, "z_period": 1}
