@@ -10,9 +10,12 @@ from skill_mjx import envs
 from skill_mjx.config import Config, ConfigError, from_dict
 from skill_mjx.learner import hparams_from, make_train_step
 
+# Two updates per env step, so the learner's update loop (a scan; one update has none) is the one
+# tested; the `learner` fixture's program is also the cond gate of the mask-gate test and the
+# unfolded side of the fold_bias test (each compile is ~20 s on 2 CPU cores).
 TINY = dict(task="pointmass-leftright", num_envs=4, batch_size=8, seq_len=4, history=2, chunk_iters=20,
             learning_starts=40, replay_capacity=2000, policy_hidden=(32, 32), q_hidden=(32, 32),
-            inference_hidden=(32, 32))
+            inference_hidden=(32, 32), updates_per_iter=2)
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +48,7 @@ def test_sweep_over_traced_hparams_is_one_program():
     differ only in lr_embedding: 0 and lr_policy give the same update; 3x lr_policy moves p(z|t)
     exactly 3x as far on the first update (Adam's first step is linear in its rate) and leaves the
     policy's step alone. Point 3 has its own α3, Q rate and seed."""
-    cfg = Config(**{**TINY, "learning_starts": 4 * TINY["chunk_iters"], "lr_policy": 1e-3})  # chunk 1: one update
+    cfg = Config(**{**TINY, "learning_starts": 4 * TINY["chunk_iters"], "lr_policy": 1e-3, "updates_per_iter": 1})  # chunk 1: one update
     learner = make_train_step(cfg, envs.make(cfg.task), donate=False)
     hps = jax.tree.map(lambda x: jnp.stack([x] * 4), hparams_from(cfg))
     hps = hps.replace(lr_embedding=jnp.array([0.0, 1e-3, 3e-3, 0.0]), alpha3=hps.alpha3.at[3].set(1.0),
@@ -108,15 +111,15 @@ def test_unknown_key_suggests_closest():
         from_dict({"num_envs": "many"})
 
 
-def test_mask_gate_matches_cond_gate(updates_per_iter=2):
+def test_mask_gate_matches_cond_gate(learner):
     """The branch-free warm-up (updates computed, kept only once the replay is ready) gives the run
-    the default lax.cond gate gives: same update count, same params to float tolerance, with the
-    first chunk straddling learning_starts (40 steps over 4 envs: iterations 0-8 warm up, 9-19 learn)."""
-    cfg = Config(**dict(TINY, updates_per_iter=updates_per_iter))
+    the default lax.cond gate gives (the `learner` fixture): same update count, same params to float
+    tolerance, with the first chunk straddling learning_starts (40 steps over 4 envs: iterations 0-8
+    warm up, 9-19 learn)."""
+    cfg = learner.config
     env = envs.make(cfg.task)
     out = {}
-    for gate in ("cond", "mask"):
-        lrn = make_train_step(cfg, env, donate=False, gate=gate)
+    for gate, lrn in (("cond", learner), ("mask", make_train_step(cfg, env, donate=False, gate="mask"))):
         ts = lrn.init(jax.random.PRNGKey(3), hparams_from(cfg))
         ms = []
         for _ in range(2):
@@ -124,7 +127,8 @@ def test_mask_gate_matches_cond_gate(updates_per_iter=2):
             ms.append(m)
         out[gate] = (ts, ms)
     (a, ma), (b, mb) = out["cond"], out["mask"]
-    assert int(a.updates) == int(b.updates) == updates_per_iter * (2 * cfg.chunk_iters - 9)
+    assert cfg.updates_per_iter == 2
+    assert int(a.updates) == int(b.updates) == cfg.updates_per_iter * (2 * cfg.chunk_iters - 9)
     for x, y in zip(jax.tree.leaves((a.params, a.target_q)), jax.tree.leaves((b.params, b.target_q))):
         np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)
     for k in ("loss/critic", "learner/ready_frac", "learner/skipped_updates"):
@@ -176,12 +180,14 @@ def test_one_flat_adam_equals_optax_per_network(max_grad_norm, switch):
     assert not bool(adam_step(bad, state, hp, max_grad_norm)[2])
 
 
-def test_bfloat16_compute_matches_float32_and_trains():
-    """compute_dtype=bfloat16: same parameters (float32) and output dtypes as float32, outputs
-    within bfloat16's rounding (8 bits of mantissa) of the float32 networks', and a chunk learns."""
-    cfg32, cfg16 = Config(**TINY), Config(**TINY, compute_dtype="bfloat16")
+def test_bfloat16_compute_matches_float32_and_trains(learner):
+    """compute_dtype=bfloat16: same parameters (float32) and output dtypes as float32 (the `learner`
+    fixture), outputs within bfloat16's rounding (8 bits of mantissa) of the float32 networks', and a
+    chunk learns."""
+    l32, cfg32 = learner, learner.config
+    cfg16 = cfg32.replace(compute_dtype="bfloat16")
     env = envs.make(cfg32.task)
-    l32, l16 = make_train_step(cfg32, env, donate=False), make_train_step(cfg16, env, donate=False)
+    l16 = make_train_step(cfg16, env, donate=False)
     ts = l32.init(jax.random.PRNGKey(0), hparams_from(cfg32))
     assert jax.tree.map(lambda x: x.dtype, ts.params) == jax.tree.map(
         lambda x: x.dtype, l16.init(jax.random.PRNGKey(0), hparams_from(cfg16)).params)
@@ -204,13 +210,14 @@ def test_bfloat16_compute_matches_float32_and_trains():
         bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(ts16.params))
 
 
-def test_folded_bias_is_the_same_networks_and_the_same_training():
-    """fold_bias=True ([x, 1] @ [W; b]): the same parameter tree and initial values as nn.Dense
-    (checkpoints interchangeable), the same outputs and gradients up to float32 rounding, and
-    two chunks of training from one seed that stay within rounding of the unfolded run's."""
-    cfg, cfgf = Config(**TINY), Config(**TINY, fold_bias=True)
+def test_folded_bias_is_the_same_networks_and_the_same_training(learner):
+    """fold_bias=True ([x, 1] @ [W; b]): the same parameter tree and initial values as nn.Dense (the
+    `learner` fixture; checkpoints interchangeable), the same outputs and gradients up to float32
+    rounding, and two chunks of training from one seed that stay within rounding of the unfolded run's."""
+    lp, cfg = learner, learner.config
+    cfgf = cfg.replace(fold_bias=True)
     env = envs.make(cfg.task)
-    lp, lf = make_train_step(cfg, env, donate=False), make_train_step(cfgf, env, donate=False)
+    lf = make_train_step(cfgf, env, donate=False)
     ts, tsf = (lr.init(jax.random.PRNGKey(0), hparams_from(c)) for lr, c in ((lp, cfg), (lf, cfgf)))
     assert jax.tree.structure(ts.params) == jax.tree.structure(tsf.params)
     assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(ts.params), jax.tree.leaves(tsf.params)))
@@ -262,18 +269,27 @@ def test_std_bound_setting_reaches_the_policy_and_both_gaussians():
 
 def test_alpha3_tuned_toward_the_target_entropy_by_hand():
     """lr_alpha3 > 0: after one update, α3 · exp(−lr_alpha3 · (H − target · A)) with H that update's
-    `entropy/policy`; a target above H raises α3, one below lowers it."""
+    `entropy/policy`; a target above H raises α3, one below lowers it. One compiled learner (the
+    target is a static setting: a second one would be a second ~20 s compile), a target above H;
+    the rule it applies, learner.alpha3_step, is checked by hand for a target below H too."""
+    from skill_mjx.learner import alpha3_step
+
     A = envs.make(TINY["task"]).action_size
-    for target, lr in ((10.0, 0.01), (-50.0, 0.01)):  # lr_alpha3 = 0 (fixed α3): the sweep test above
-        cfg = Config(**{**TINY, "learning_starts": 4 * TINY["chunk_iters"], "alpha3": 0.05, "lr_alpha3": lr,
-                        "target_entropy": target})
-        learner = make_train_step(cfg, envs.make(cfg.task), donate=False)
-        after, m = learner.step(learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))  # chunk 1: one update
-        assert int(after.updates) == 1
-        H = float(m["entropy/policy"])
-        assert float(after.hparams.alpha3) == pytest.approx(0.05 * np.exp(-lr * (H - target * A)), rel=1e-5)
-        assert float(m["learner/alpha3"]) == pytest.approx(0.05)  # the α3 the update used
-        assert (float(after.hparams.alpha3) > 0.05) == (target * A > H)
+    lr = 0.01
+    cfg = Config(**{**TINY, "learning_starts": 4 * TINY["chunk_iters"], "updates_per_iter": 1, "alpha3": 0.05,
+                    "lr_alpha3": lr, "target_entropy": 10.0})  # lr_alpha3 = 0 (fixed α3): the sweep test above
+    learner = make_train_step(cfg, envs.make(cfg.task), donate=False)
+    after, m = learner.step(learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))  # chunk 1: one update
+    assert int(after.updates) == 1
+    H = float(m["entropy/policy"])
+    assert 10.0 * A > H
+    assert float(after.hparams.alpha3) == pytest.approx(0.05 * np.exp(-lr * (H - 10.0 * A)), rel=1e-5)
+    assert float(after.hparams.alpha3) > 0.05
+    assert float(m["learner/alpha3"]) == pytest.approx(0.05)  # the α3 the update used
+    for target in (10.0, -50.0):  # the rule itself, either side of H
+        want = 0.05 * np.exp(-lr * (H - target * A))
+        got = float(alpha3_step(jnp.float32(0.05), jnp.float32(H), lr, target * A))
+        assert got == pytest.approx(want, rel=1e-5) and (got > 0.05) == (target * A > H)
     with pytest.raises(ConfigError, match="alpha3"):
         Config(lr_alpha3=0.01, alpha3=0.0)
 

@@ -169,12 +169,11 @@ def test_transfer_sweep_points_equal_single_transfers(tmp_path, pretrained):
     point i trains what a single transfer of run i with the same seed trains: each point closes
     over its own frozen skills (point 1, whose skills are not point 0's, against its single run).
     Then the CLI's bad input for sweeps of transfers."""
-    from skill_mjx import envs
-    from skill_mjx.train import train
+    from skill_mjx.train import read_run_config
     from skill_mjx.transfer import run_transfer_sweep
 
-    pre2 = train(tiny_config(task=envs.resolve("pointmass"), seed=1, total_env_steps=400, run_dir=str(tmp_path), run_name="pre2"),
-                 verbose=False).run_dir
+    # the fixture's settings with another seed: its programs, already in the compile cache
+    pre2 = train(read_run_config(pretrained).replace(seed=1, run_dir=str(tmp_path), run_name="pre2"), verbose=False).run_dir
     cfg = tiny_config(total_env_steps=400, z_period=10, history=0, run_dir=str(tmp_path))
     run_dir, summary, states = run_transfer_sweep(cfg.replace(run_name="tsw"), "pointmass", "ours",
                                                   [pretrained, pre2], seeds=[3, 4], verbose=False)
