@@ -11,8 +11,9 @@ from skill_mjx.config import Config, ConfigError, from_dict
 from skill_mjx.learner import hparams_from, make_train_step
 
 # Two updates per env step, so the learner's update loop (a scan; one update has none) is the one
-# tested; the `learner` fixture's program is also the cond gate of the mask-gate test and the
-# unfolded side of the fold_bias test (each compile is ~20 s on 2 CPU cores).
+# tested; the `learner` fixture's program is also the cond gate of the mask-gate test, the float32
+# side of the bfloat16 test and the unfolded side of the fold_bias test (each compile is ~20 s on 2
+# CPU cores).
 TINY = dict(task="pointmass-leftright", num_envs=4, batch_size=8, seq_len=4, history=2, chunk_iters=20,
             learning_starts=40, replay_capacity=2000, policy_hidden=(32, 32), q_hidden=(32, 32),
             inference_hidden=(32, 32), updates_per_iter=2)
