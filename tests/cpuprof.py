@@ -73,11 +73,11 @@ def pytest_terminal_summary(terminalreporter):
         tr.write_line(f"{cpu:8.1f}  {100 * cpu / total:4.1f}%  {name}")
     tr.write_sep("-", "largest tests (CPU-s, of which in started processes; wall s; XLA compile s in the test process)")
     for r in sorted(_ROWS, key=lambda r: -r["cpu"])[:15]:
-        comp = sum(s for _, s in r.get("compiles", ()))
+        comp = sum(s for _, s in r["compiles"])
         tr.write_line(f"{r['cpu']:8.1f} {r['children']:7.1f} {r['wall']:7.1f} {comp:7.1f}  {r['test']}")
     by_name: dict[str, list[float]] = collections.defaultdict(list)
     for r in _ROWS:
-        for name, secs in r.get("compiles", ()):
+        for name, secs in r["compiles"]:
             by_name[name].append(secs)
     spent = sum(sum(v) for v in by_name.values())
     tr.write_sep("-", f"XLA compiles in the test processes: {spent:,.0f} s wall in {sum(map(len, by_name.values()))} "

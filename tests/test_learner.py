@@ -287,10 +287,8 @@ def test_alpha3_tuned_toward_the_target_entropy_by_hand():
     assert float(after.hparams.alpha3) == pytest.approx(0.05 * np.exp(-lr * (H - 10.0 * A)), rel=1e-5)
     assert float(after.hparams.alpha3) > 0.05
     assert float(m["learner/alpha3"]) == pytest.approx(0.05)  # the α3 the update used
-    for target in (10.0, -50.0):  # the rule itself, either side of H
-        want = 0.05 * np.exp(-lr * (H - target * A))
-        got = float(alpha3_step(jnp.float32(0.05), jnp.float32(H), lr, target * A))
-        assert got == pytest.approx(want, rel=1e-5) and (got > 0.05) == (target * A > H)
+    lowered = float(alpha3_step(jnp.float32(0.05), jnp.float32(H), lr, -50.0 * A))  # the rule, a target below H
+    assert lowered == pytest.approx(0.05 * np.exp(-lr * (H + 50.0 * A)), rel=1e-5) and lowered < 0.05
     with pytest.raises(ConfigError, match="alpha3"):
         Config(lr_alpha3=0.01, alpha3=0.0)
 
