@@ -16,24 +16,42 @@ large test's compile seconds.
 from __future__ import annotations
 
 import collections
+import logging
 import resource
 import time
 
 import pytest
 
 _ROWS: list[dict] = []
-_COMPILES: list[tuple[str, float]] = []  # (program name, seconds) of this process's backend compiles
+# (program name, seconds, persistent-cache key or "", hit) of this process's backend compiles
+_COMPILES: list[tuple[str, float, str, bool]] = []
+_LOOKUP: list[tuple[str, bool]] = []  # the cache lookup of the compile now running (key, hit)
 
 
 def _on_event(event: str, secs: float, **kw) -> None:
     if event == "/jax/core/compile/backend_compile_duration":
-        _COMPILES.append((str(kw.get("fun_name", "?")), secs))
+        key, hit = _LOOKUP.pop() if _LOOKUP else ("", False)
+        _LOOKUP.clear()
+        _COMPILES.append((str(kw.get("fun_name", "?")), secs, key, hit))
+
+
+class _CacheLog(logging.Handler):
+    """The persistent compilation cache's hit and miss lines (jax._src.compiler, DEBUG): which
+    compiles are the same program (one key) in several tests."""
+
+    def emit(self, record):
+        msg = str(record.msg)
+        if msg.startswith(("Persistent compilation cache hit", "PERSISTENT COMPILATION CACHE MISS")) and len(record.args) == 2:
+            _LOOKUP.append((str(record.args[1]), msg.startswith("Persistent")))
 
 
 def pytest_configure(config):
     import jax.monitoring  # the listener before any test compiles
 
     jax.monitoring.register_event_duration_secs_listener(_on_event)
+    log = logging.getLogger("jax._src.compiler")
+    log.addHandler(_CacheLog(logging.DEBUG))
+    log.setLevel(logging.DEBUG)
 
 
 def _cpu() -> tuple[float, float]:
@@ -73,14 +91,21 @@ def pytest_terminal_summary(terminalreporter):
         tr.write_line(f"{cpu:8.1f}  {100 * cpu / total:4.1f}%  {name}")
     tr.write_sep("-", "largest tests (CPU-s, of which in started processes; wall s; XLA compile s in the test process)")
     for r in sorted(_ROWS, key=lambda r: -r["cpu"])[:15]:
-        comp = sum(s for _, s in r["compiles"])
+        comp = sum(c[1] for c in r["compiles"])
         tr.write_line(f"{r['cpu']:8.1f} {r['children']:7.1f} {r['wall']:7.1f} {comp:7.1f}  {r['test']}")
-    by_name: dict[str, list[float]] = collections.defaultdict(list)
+    by_name: dict[str, list[tuple]] = collections.defaultdict(list)
     for r in _ROWS:
-        for name, secs in r["compiles"]:
-            by_name[name].append(secs)
-    spent = sum(sum(v) for v in by_name.values())
+        for name, secs, key, hit in r["compiles"]:
+            by_name[name].append((secs, key, hit, r["test"]))
+    spent = sum(c[0] for v in by_name.values() for c in v)
     tr.write_sep("-", f"XLA compiles in the test processes: {spent:,.0f} s wall in {sum(map(len, by_name.values()))} "
-                      "(name: count, of them over 1 s, seconds; the 20 costliest names)")
-    for name, v in sorted(by_name.items(), key=lambda kv: -sum(kv[1]))[:20]:
-        tr.write_line(f"{sum(v):8.1f}  {len(v):4d} {sum(s > 1 for s in v):4d}  {name}")
+                      "(name: seconds; count, of them over 1 s, persistent-cache hits, distinct programs; "
+                      "the 20 costliest names)")
+    for name, v in sorted(by_name.items(), key=lambda kv: -sum(c[0] for c in kv[1]))[:20]:
+        tr.write_line(f"{sum(c[0] for c in v):8.1f}  {len(v):4d} {sum(c[0] > 1 for c in v):4d} {sum(c[2] for c in v):4d} "
+                      f"{len({c[1] for c in v if c[1]}):4d}  {name}")
+    tr.write_sep("-", "compiles over 5 s (seconds, program, key, hit, test)")
+    for name, v in sorted(by_name.items(), key=lambda kv: -sum(c[0] for c in kv[1])):
+        for secs, key, hit, test in sorted(v, key=lambda c: c[1]):
+            if secs > 5:
+                tr.write_line(f"{secs:7.1f}  {name:16s} {key[-10:]:10s} {'hit ' if hit else 'miss'}  {test}")

@@ -25,7 +25,7 @@ from skill_mjx.learner import hparams_from, make_train_step
 # Same sizes as test_learner, so the persistent compile cache is shared.
 TINY = dict(task="pointmass-leftright", num_envs=4, batch_size=8, seq_len=4, history=2, chunk_iters=20,
             learning_starts=40, replay_capacity=2000, policy_hidden=(32, 32), q_hidden=(32, 32),
-            inference_hidden=(32, 32))
+            inference_hidden=(32, 32), updates_per_iter=2)
 
 
 @pytest.fixture(scope="module")

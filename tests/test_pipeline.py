@@ -166,11 +166,13 @@ def test_ctrl_c_outside_the_training_loop_is_one_line(monkeypatch, capsys, tmp_p
 
 def test_transfer_sweep_points_equal_single_transfers(tmp_path, pretrained):
     """A transfer sweep over two pretraining runs (different skills) is one vmapped program whose
-    point i trains what a single transfer of run i with the same seed trains: each point closes
-    over its own frozen skills (point 1, whose skills are not point 0's, against its single run).
-    Then the CLI's bad input for sweeps of transfers."""
+    point i trains what a single transfer of run i with the same seed trains: each point's env runs
+    its own frozen skills (point 1, whose skills are not point 0's, against its single run). A single
+    transfer's chunk takes the skills as an argument: the program of another run's skills is the
+    same program (one compile). Then the CLI's bad input for sweeps of transfers."""
+    from skill_mjx.learner import make_train_step
     from skill_mjx.train import read_run_config
-    from skill_mjx.transfer import run_transfer_sweep
+    from skill_mjx.transfer import run_transfer_sweep, transfer_env
 
     # the fixture's settings with another seed: its programs, already in the compile cache
     pre2 = train(read_run_config(pretrained).replace(seed=1, run_dir=str(tmp_path), run_name="pre2"), verbose=False).run_dir
@@ -183,6 +185,8 @@ def test_transfer_sweep_points_equal_single_transfers(tmp_path, pretrained):
     for x, y in zip(point(1), _leaves(single.state.params)):
         np.testing.assert_allclose(x, y, rtol=2e-4, atol=2e-5)
     assert summary[1]["success"] == pytest.approx(single.evals[-1]["success"], abs=1e-6)
+    other = make_train_step(single.learner.config, transfer_env("pointmass", "ours", load_skills(pretrained)[0], 10))
+    assert other.step.lower(single.state).as_text() == single.learner.step.lower(single.state).as_text()
     assert any(not np.allclose(x, y) for x, y in zip(point(0), point(1)))  # other skills, other seed
     for i, ckpt in enumerate([pretrained, pre2]):
         info = json.loads((run_dir / "points" / str(i) / "transfer.json").read_text())

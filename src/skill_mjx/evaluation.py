@@ -11,6 +11,7 @@ per-episode arrays for interval estimates across seeds.
 
 from __future__ import annotations
 
+import functools
 from typing import Callable
 
 import jax
@@ -67,6 +68,18 @@ def make_evaluator(nets: Networks, env, episode_length: int, episodes: int = 4, 
         }
 
     return evaluate
+
+
+def compile_evaluator(nets: Networks, env, episode_length: int, episodes: int = 4, num_samples: int = 8):
+    """``jax.jit(make_evaluator(...))``; an env with frozen arrays of its own (a transfer's skill
+    env, ``env.arrays()``) gets them as an argument, not as constants (as `learner.make_train_step`)."""
+    if not hasattr(env, "arrays"):
+        return jax.jit(make_evaluator(nets, env, episode_length, episodes, num_samples))
+
+    def evaluate(arrays, params, norm, key):
+        return make_evaluator(nets, env.with_arrays(arrays), episode_length, episodes, num_samples)(params, norm, key)
+
+    return functools.partial(jax.jit(evaluate), env.arrays())
 
 
 def evaluate_random(env, episode_length: int, key: jax.Array, episodes_per_task: int = 32):

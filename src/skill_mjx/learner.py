@@ -162,7 +162,47 @@ class Learner:
 DEFAULT_GATE = "cond"  # make_train_step's warm-up gate (bench.py records it)
 
 
-def make_train_step(config: Config, env, donate: bool = True, axis_name: str | None = None, gate: str = DEFAULT_GATE) -> Learner:
+class _Bound:
+    """A jitted function with its first argument bound: called like the function of the rest, and
+    lowered (``.lower(...)``, for `bench`) with that argument too."""
+
+    def __init__(self, fn, first):
+        self.fn, self.first = fn, first
+
+    def __call__(self, *args):
+        return self.fn(self.first, *args)
+
+    def lower(self, *args):
+        return self.fn.lower(self.first, *args)
+
+
+def _arrays_as_arguments(config: Config, env, donate: bool, gate: str) -> Learner:
+    """`make_train_step` for an env with frozen arrays of its own (``env.arrays()``, rebuilt by
+    ``env.with_arrays(a)``: a transfer's skills). Closed over, jit would embed them in the programs
+    as constants, so every checkpoint's transfer would be a new program; here they are the programs'
+    first argument, and transfers of checkpoints of the same shapes are one program (one compile in
+    a process, persistent-cache hits across processes)."""
+    base = make_train_step(config, env, donate=False, gate=gate, lift=False)  # static pieces only
+    traces = [0]
+
+    def inner(arrays) -> Learner:
+        return make_train_step(config, env.with_arrays(arrays), donate=False, gate=gate, lift=False)
+
+    def init(arrays, key, hp):
+        return inner(arrays).init(key, hp)
+
+    def step(arrays, ts):
+        traces[0] += 1
+        return inner(arrays).step(ts)
+
+    arrays = env.arrays()
+    return dataclasses.replace(base, init=_Bound(jax.jit(init), arrays),
+                               step=_Bound(jax.jit(step, donate_argnums=(1,) if donate else ()), arrays),
+                               trace_count=lambda: traces[0])
+
+
+def make_train_step(config: Config, env, donate: bool = True, axis_name: str | None = None, gate: str = DEFAULT_GATE,
+                    lift: bool = True) -> Learner:
     """Build the learner for `config` on `env` (an unwrapped registered task).
 
     axis_name: the learner is one shard of a data-parallel run (`skill_mjx.parallel`): `config`
@@ -174,10 +214,15 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
     is for speed and is measured side by side by `bench/bench.py`'s ablation section (on CPU the
     mask is slower: XLA fuses the replay insert with the sampling gather and then copies the whole
     buffer every iteration; docs/performance.md).
+    An env with frozen arrays (``env.arrays()`` and ``env.with_arrays(a)``, a transfer's skill
+    env) gets them as an argument of its programs, not as constants (`_arrays_as_arguments`;
+    lift=False embeds them, as does a data-parallel shard).
     Raises `ConfigError` naming the value when sizes are inconsistent.
     """
     if gate not in ("mask", "cond"):
         raise ValueError(f"gate must be 'mask' or 'cond', got {gate!r}")
+    if lift and axis_name is None and hasattr(env, "arrays"):
+        return _arrays_as_arguments(config, env, donate, gate)
     episode_length = config.episode_length or env.episode_length
     z_period = config.z_period or episode_length
     venv = VmapEnv(wrap(env, episode_length), config.num_envs)

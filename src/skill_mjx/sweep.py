@@ -98,7 +98,7 @@ def run_points(base, configs: list, points: list[dict], env_of: Callable, extras
     pick = lambda tree, i: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
     env0 = env_of(pick(extras, 0))  # static sizes, names and the per-chunk budget
     learner = make_train_step(base, env0)
-    learner_of = lambda ex: make_train_step(base, env_of(ex), donate=False)  # noqa: E731  (traced per lane)
+    learner_of = lambda ex: make_train_step(base, env_of(ex), donate=False, lift=False)  # noqa: E731  (traced per lane)
     hps = jax.tree.map(lambda *xs: jnp.stack(xs), *[hparams_from(c) for c in configs])
     keys = jnp.stack([jax.random.PRNGKey(c.seed) for c in configs])
     states = jax.jit(jax.vmap(lambda ex, k, hp: learner_of(ex).init(k, hp)))(extras, keys, hps)

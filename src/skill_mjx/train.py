@@ -31,7 +31,7 @@ import yaml
 
 from skill_mjx import checkpoint, distributed, envs, tblog
 from skill_mjx.config import Config, ConfigError, from_dict, read_file
-from skill_mjx.evaluation import make_evaluator
+from skill_mjx.evaluation import compile_evaluator
 from skill_mjx.learner import Learner, TrainState, hparams_from, make_train_step
 from skill_mjx.metrics import MetricsWriter, Progress, to_python
 from skill_mjx.parallel import gather, local, unshard
@@ -352,7 +352,7 @@ def train(
     writes, verbose = write and lead, verbose and lead
     one = unshard if config.devices > 1 else (lambda x: x)  # noqa: E731  (params are the same on every shard)
     episode_length = config.episode_length or env.episode_length
-    evaluate = jax.jit(make_evaluator(learner.nets, env, episode_length, config.eval_episodes, config.eval_samples))
+    evaluate = compile_evaluator(learner.nets, env, episode_length, config.eval_episodes, config.eval_samples)
     state = learner.init(jax.random.PRNGKey(config.seed), hparams_from(config))
     start_chunk, history, evals = 0, [], []
     if resume:

@@ -105,6 +105,18 @@ class SkillEnv:
         self.episode_length = -(-env.episode_length // self.z_period)
         self.steps_per_action = self.z_period  # budgets and rates count task steps
 
+    def arrays(self):
+        """The frozen skills' arrays (policy, embedding, observation statistics): compiled programs
+        take them as an argument (`learner.make_train_step`, `evaluation.compile_evaluator`), so
+        transfers of checkpoints of the same shapes share their programs."""
+        return (self.skills.policy, self.skills.embedding, self.skills.norm)
+
+    def with_arrays(self, arrays) -> "SkillEnv":
+        """This env over other (e.g. traced) skill arrays of the same structure."""
+        policy, embedding, norm = arrays
+        skills = dataclasses.replace(self.skills, policy=policy, embedding=embedding, norm=norm, inference=None)
+        return SkillEnv(self.env, skills, self.z_period)
+
     def skill_action(self, obs: jax.Array, z: jax.Array) -> jax.Array:
         """The frozen policy's mean action for z."""
         mean, _ = self.skills.nets.policy.apply(self.skills.policy, self.skills.norm.normalize(obs), z)
