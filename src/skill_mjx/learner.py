@@ -191,13 +191,13 @@ def _arrays_as_arguments(config: Config, env, donate: bool, gate: str) -> Learne
     def init(arrays, key, hp):
         return inner(arrays).init(key, hp)
 
-    def step(arrays, ts):
+    def chunk(arrays, ts):  # named as the plain learner's program (jit(chunk) in JAX's logs)
         traces[0] += 1
         return inner(arrays).step(ts)
 
     arrays = env.arrays()
     return dataclasses.replace(base, init=_Bound(jax.jit(init), arrays),
-                               step=_Bound(jax.jit(step, donate_argnums=(1,) if donate else ()), arrays),
+                               step=_Bound(jax.jit(chunk, donate_argnums=(1,) if donate else ()), arrays),
                                trace_count=lambda: traces[0])
 
 
