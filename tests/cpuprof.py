@@ -7,8 +7,11 @@ processes it started (the CLI runs) used from the start of its setup to the end 
 teardown; threads a test file starts (the arm fixture's compile pool) count in whichever of
 its tests runs meanwhile. Per file and the 15 largest tests are printed at the end, and the
 XLA compiles in the test processes (jax.monitoring's backend-compile events, cache hits
-included; not those of started processes): per program name, how often and how long, and each
-large test's compile seconds.
+included; not those of started processes): per program name, how often and how long, how many
+were persistent-cache hits and how many distinct programs (cache keys, from the cache's debug
+log) they were; each large test's compile seconds; and every compile over 5 s with its key and
+test, to see which tests compile the same program. (The arm fixture compiles in threads, so its
+compiles' keys may be mismatched or missing.)
 
     PYTHONPATH=tests python -m pytest tests -p cpuprof [-n 2 --dist loadfile]
 """
