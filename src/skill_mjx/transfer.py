@@ -51,6 +51,12 @@ class Skills:
     inference: Any = None  # inference params (for analysis; not used by the controller)
 
 
+def skill_arrays(skills: Skills):
+    """What of the frozen skills the controller's programs use: (policy, embedding, observation
+    statistics) params, the pytree `SkillEnv.with_arrays` takes."""
+    return (skills.policy, skills.embedding, skills.norm)
+
+
 def z_map(skills: Skills):
     """(action_size, u ↦ z) for the controller over the skills' embedding space."""
     spec = skills.nets.spec
@@ -106,10 +112,10 @@ class SkillEnv:
         self.steps_per_action = self.z_period  # budgets and rates count task steps
 
     def arrays(self):
-        """The frozen skills' arrays (policy, embedding, observation statistics): compiled programs
-        take them as an argument (`learner.make_train_step`, `evaluation.compile_evaluator`), so
-        transfers of checkpoints of the same shapes share their programs."""
-        return (self.skills.policy, self.skills.embedding, self.skills.norm)
+        """The frozen skills' arrays (`skill_arrays`): compiled programs take them as an argument
+        (`learner.make_train_step`, `evaluation.compile_evaluator`), so transfers of checkpoints
+        of the same shapes share their programs."""
+        return skill_arrays(self.skills)
 
     def with_arrays(self, arrays) -> "SkillEnv":
         """This env over other (e.g. traced) skill arrays of the same structure."""
@@ -281,17 +287,17 @@ def run_transfer_sweep(config, family: str, method: str, ckpts: list | None = No
     if len(seeds) != len(ckpts):
         raise ConfigError(f"{len(seeds)} seeds for {len(ckpts)} pretraining runs; give one seed per run")
     skills = [_skills_for(family, method, c)[0] for c in ckpts]
+    env0 = transfer_env(family, method, skills[0], z_period)
     if method == "scratch":
-        extras, nets = None, None
+        extras = None
     else:
-        nets = skills[0].nets
         for c, sk in zip(ckpts, skills):
-            if sk.nets != nets:
+            if sk.nets != skills[0].nets:
                 raise ConfigError(f"pretraining run {c} has other networks than {ckpts[0]}; a transfer sweep needs one shape")
-        extras = jax.tree.map(lambda *xs: jnp.stack(xs), *[(sk.policy, sk.embedding, sk.norm) for sk in skills])
+        extras = jax.tree.map(lambda *xs: jnp.stack(xs), *[skill_arrays(sk) for sk in skills])
 
     def env_of(ex):
-        return transfer_env(family, method, None if ex is None else Skills(nets, *ex), z_period)
+        return env0 if ex is None else env0.with_arrays(ex)
 
     configs = [base.replace(seed=int(s)) for s in seeds]
     points = [{"seed": int(s), "ckpt": None if c is None else str(c)} for s, c in zip(seeds, ckpts)]
