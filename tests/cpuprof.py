@@ -11,7 +11,8 @@ included; not those of started processes): per program name, how often and how l
 were persistent-cache hits and how many distinct programs (cache keys, from the cache's debug
 log) they were; each large test's compile seconds; and every compile over 5 s with its key and
 test, to see which tests compile the same program. (The arm fixture compiles in threads, so its
-compiles' keys may be mismatched or missing.)
+compiles' keys may be mismatched or missing.) Last, the compile cache's entries that no test process
+looked up: programs only started processes compiled, by the tests running when they were written.
 
     PYTHONPATH=tests python -m pytest tests -p cpuprof [-n 2 --dist loadfile]
 """
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import os
 import resource
 import time
 
@@ -29,6 +31,7 @@ _ROWS: list[dict] = []
 # (program name, seconds, persistent-cache key or "", hit) of this process's backend compiles
 _COMPILES: list[tuple[str, float, str, bool]] = []
 _LOOKUP: list[tuple[str, bool]] = []  # the cache lookup of the compile now running (key, hit)
+_KEYS: set[str] = set()  # every cache key this process (or, on the controller, any worker) looked up
 
 
 def _on_event(event: str, secs: float, **kw) -> None:
@@ -46,6 +49,7 @@ class _CacheLog(logging.Handler):
         msg = str(record.msg)
         if msg.startswith(("Persistent compilation cache hit", "PERSISTENT COMPILATION CACHE MISS")) and len(record.args) == 2:
             _LOOKUP.append((str(record.args[1]), msg.startswith("Persistent")))
+            _KEYS.add(str(record.args[1]))
 
 
 def pytest_configure(config):
@@ -64,21 +68,23 @@ def _cpu() -> tuple[float, float]:
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
-    (s0, c0), w0, n0 = _cpu(), time.perf_counter(), len(_COMPILES)
+    (s0, c0), w0, n0, t0 = _cpu(), time.perf_counter(), len(_COMPILES), time.time()
     yield
     (s1, c1), w1 = _cpu(), time.perf_counter()
     _ROWS.append({"test": item.nodeid, "cpu": s1 - s0 + c1 - c0, "children": c1 - c0, "wall": w1 - w0,
-                  "compiles": _COMPILES[n0:]})
+                  "compiles": _COMPILES[n0:], "span": (t0, time.time())})
 
 
 def pytest_sessionfinish(session):
     if hasattr(session.config, "workeroutput"):  # a pytest-xdist worker: hand the rows to the controller
         session.config.workeroutput["cpuprof"] = list(_ROWS)
+        session.config.workeroutput["cpuprof_keys"] = sorted(_KEYS)
 
 
 @pytest.hookimpl(optionalhook=True)
 def pytest_testnodedown(node, error):  # pytest-xdist controller: a worker's rows
     _ROWS.extend(getattr(node, "workeroutput", {}).get("cpuprof", []))
+    _KEYS.update(getattr(node, "workeroutput", {}).get("cpuprof_keys", []))
 
 
 def pytest_terminal_summary(terminalreporter):
@@ -112,3 +118,29 @@ def pytest_terminal_summary(terminalreporter):
         for secs, key, hit, test in sorted(v, key=lambda c: c[1]):
             if secs > 5:
                 tr.write_line(f"{secs:7.1f}  {name:16s} {key[-10:]:10s} {'hit ' if hit else 'miss'}  {test}")
+    _children_programs(tr)
+
+
+def _children_programs(tr) -> None:
+    """The persistent cache's entries that no test process compiled or read: programs compiled
+    only in started processes (the CLI runs), each put with the tests that had started processes
+    running when the entry was written (its mtime)."""
+    folder = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    if not folder or not os.path.isdir(folder):
+        return
+    known = _KEYS
+    by_test: dict[str, list[tuple[str, int]]] = collections.defaultdict(list)
+    for entry in os.scandir(folder):
+        key = entry.name.removesuffix("-cache")
+        if not entry.name.endswith("-cache") or key in known:
+            continue
+        mtime = entry.stat().st_mtime
+        tests = [r["test"] for r in _ROWS if r["children"] > 0 and r["span"][0] <= mtime <= r["span"][1]]
+        by_test[" | ".join(tests) or "(no test with started processes then)"].append(
+            (key.rsplit("-", 1)[0], entry.stat().st_size))
+    tr.write_sep("-", "programs compiled only in started processes (cache entries no test process used, "
+                      f"by when they were written: count, MB, names): {sum(map(len, by_test.values()))}")
+    for test, v in sorted(by_test.items(), key=lambda kv: -len(kv[1])):
+        names = collections.Counter(n for n, _ in v)
+        tr.write_line(f"{len(v):4d} {sum(b for _, b in v) / 1e6:6.1f}  {test}: "
+                      + ", ".join(f"{n} x{c}" if c > 1 else n for n, c in names.most_common()))

@@ -30,7 +30,7 @@ def tiny_config(**kw):
 # already set): one persistent compile cache (CI on 2 cores compiles slowly) and one XLA thread.
 SESSION_ENV = {
     "JAX_COMPILATION_CACHE_DIR": str(ROOT / ".jax_cache"),
-    "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
+    "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
     "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
 }
 

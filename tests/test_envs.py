@@ -128,3 +128,25 @@ def test_cone_reward_peaks_at_the_goal_centre_and_is_zero_outside():
         assert float(flat._reward(state, pos, success)) == want_flat
     with pytest.raises(ValueError, match="'flat' or 'cone'"):
         dataclasses.replace(pm.TASKS["pointmass-4goal"], reward="gauss")
+
+
+def test_the_physics_step_is_traced_once_per_scene(monkeypatch):
+    """Envs of one scene share one traced MJX step (scene.mjx_step: jit, the model an argument), so
+    a process's second program holding it does not trace MJX again; a model closed over (a partial
+    of mjx.step) would trace once per env."""
+    from mujoco import mjx
+
+    from skill_mjx.envs import scene
+
+    traced = []
+
+    def counted(model, data):
+        traced.append(model.nv)
+        return mjx.step(model, data)
+
+    monkeypatch.setattr(scene, "mjx_step", jax.jit(counted))
+    for name in ("pointmass-4goal", "pointmass-leftright", "pointmass-4goal"):
+        venv = envs.VmapEnv(envs.wrap(envs.make(name)), N_ENVS)
+        state = jax.eval_shape(venv.reset, jax.random.PRNGKey(0))
+        jax.eval_shape(venv.step, state, jax.ShapeDtypeStruct((N_ENVS, 2), jnp.float32))
+    assert traced == [2]

@@ -47,7 +47,7 @@ from mujoco import mjx
 
 from skill_mjx.envs import arm_tasks
 from skill_mjx.envs.base import State
-from skill_mjx.envs.scene import load_model
+from skill_mjx.envs.scene import load_model, mjx_step
 
 # Home pose: grip site at (0.45, 0, 0.22), hand pointing down, fingers open
 # (solved once by damped least squares on the scene; see docs/arm-tasks.md).
@@ -189,7 +189,7 @@ class ArmEnv:
         def substep(_, carry):
             d, touch = carry
             d = self.family.before_substep(d, mode)
-            d = mjx.step(self.model, d)
+            d = mjx_step(self.model, d)
             return d, jnp.maximum(touch, self.family.table_touch(d))
 
         return jax.lax.fori_loop(0, self.substeps, substep, (data, jnp.zeros((), jnp.float32)))

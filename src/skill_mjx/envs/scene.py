@@ -71,11 +71,19 @@ def load_model(name: str, root: str | None = None) -> mujoco.MjModel:
     return mujoco.MjModel.from_xml_path(str(path))
 
 
+# `mjx.step` under jit, the model an argument: jit keeps the traced step per model structure (the
+# Model's static fields) and Data shapes, so a process traces MJX's step once per scene, however
+# many programs hold it (a learner's chunk and its evaluator, a sweep's, every env made of one
+# scene), instead of once per program; it is the largest part of tracing a point-mass chunk. Inside
+# an outer jit it is a nested call that XLA inlines: the compiled programs compute the same.
+mjx_step = jax.jit(mjx.step)
+
+
 def physics_step(model: mjx.Model, data: mjx.Data, ctrl: jax.Array, substeps: int) -> mjx.Data:
     """Apply `ctrl` and advance `substeps` physics steps."""
     data = data.replace(ctrl=ctrl)
 
     def body(_, d):
-        return mjx.step(model, d)
+        return mjx_step(model, d)
 
     return jax.lax.fori_loop(0, substeps, body, data)
