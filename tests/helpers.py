@@ -27,7 +27,9 @@ def tiny_config(**kw):
 
 
 # The test session's environment (tests/conftest.py sets it under pytest, where a variable is not
-# already set): one persistent compile cache (CI on 2 cores compiles slowly) and one XLA thread.
+# already set): one persistent compile cache (CI on 2 cores compiles slowly) that keeps every
+# program, the small ones of eager calls too (the other worker and the CLI runs read them back), and
+# one XLA thread.
 SESSION_ENV = {
     "JAX_COMPILATION_CACHE_DIR": str(ROOT / ".jax_cache"),
     "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
