@@ -122,19 +122,19 @@ def pytest_terminal_summary(terminalreporter):
 
 
 def _children_programs(tr) -> None:
-    """The persistent cache's entries that no test process compiled or read: programs compiled
-    only in started processes (the CLI runs), each put with the tests that had started processes
-    running when the entry was written (its mtime)."""
+    """The persistent cache's entries written during this run that no test process compiled or
+    read: programs compiled only in started processes (the CLI runs), each put with the tests that
+    had started processes running when the entry was written (its mtime)."""
     folder = os.environ.get("JAX_COMPILATION_CACHE_DIR")
     if not folder or not os.path.isdir(folder):
         return
-    known = _KEYS
+    start = min(r["span"][0] for r in _ROWS)
     by_test: dict[str, list[tuple[str, int]]] = collections.defaultdict(list)
     for entry in os.scandir(folder):
         key = entry.name.removesuffix("-cache")
-        if not entry.name.endswith("-cache") or key in known:
-            continue
         mtime = entry.stat().st_mtime
+        if not entry.name.endswith("-cache") or key in _KEYS or mtime < start:  # a warm cache's older entries
+            continue
         tests = [r["test"] for r in _ROWS if r["children"] > 0 and r["span"][0] <= mtime <= r["span"][1]]
         by_test[" | ".join(tests) or "(no test with started processes then)"].append(
             (key.rsplit("-", 1)[0], entry.stat().st_size))
