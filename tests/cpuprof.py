@@ -131,13 +131,11 @@ def _children_programs(tr) -> None:
     start = min(r["span"][0] for r in _ROWS)
     by_test: dict[str, list[tuple[str, int]]] = collections.defaultdict(list)
     for entry in os.scandir(folder):
-        key = entry.name.removesuffix("-cache")
-        mtime = entry.stat().st_mtime
-        if not entry.name.endswith("-cache") or key in _KEYS or mtime < start:  # a warm cache's older entries
+        key, info = entry.name.removesuffix("-cache"), entry.stat()
+        if not entry.name.endswith("-cache") or key in _KEYS or info.st_mtime < start:  # a warm cache's older entries
             continue
-        tests = [r["test"] for r in _ROWS if r["children"] > 0 and r["span"][0] <= mtime <= r["span"][1]]
-        by_test[" | ".join(tests) or "(no test with started processes then)"].append(
-            (key.rsplit("-", 1)[0], entry.stat().st_size))
+        tests = [r["test"] for r in _ROWS if r["children"] > 0 and r["span"][0] <= info.st_mtime <= r["span"][1]]
+        by_test[" | ".join(tests) or "(no test with started processes then)"].append((key.rsplit("-", 1)[0], info.st_size))
     tr.write_sep("-", "programs compiled only in started processes (cache entries no test process used, "
                       f"by when they were written: count, MB, names): {sum(map(len, by_test.values()))}")
     for test, v in sorted(by_test.items(), key=lambda kv: -len(kv[1])):

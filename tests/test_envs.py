@@ -130,23 +130,28 @@ def test_cone_reward_peaks_at_the_goal_centre_and_is_zero_outside():
         dataclasses.replace(pm.TASKS["pointmass-4goal"], reward="gauss")
 
 
-def test_the_physics_step_is_traced_once_per_scene(monkeypatch):
-    """Envs of one scene share one traced MJX step (scene.mjx_step: jit, the model an argument), so
-    a process's second program holding it does not trace MJX again; a model closed over (a partial
-    of mjx.step) would trace once per env."""
-    from mujoco import mjx
+def _nested_steps(jaxpr) -> list:
+    """The jaxprs of the nested jit calls named `step` (scene.mjx_step's) anywhere inside `jaxpr`."""
+    found = []
+    for eqn in jaxpr.eqns:
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, (tuple, list)) else (value,):
+                inner = getattr(sub, "jaxpr", sub)
+                if isinstance(inner, jax.extend.core.Jaxpr):
+                    if eqn.params.get("name") == "step":
+                        found.append(sub)
+                    found += _nested_steps(inner)
+    return found
 
-    from skill_mjx.envs import scene
 
-    traced = []
-
-    def counted(model, data):
-        traced.append(model.nv)
-        return mjx.step(model, data)
-
-    monkeypatch.setattr(scene, "mjx_step", jax.jit(counted))
-    for name in ("pointmass-4goal", "pointmass-leftright", "pointmass-4goal"):
-        venv = envs.VmapEnv(envs.wrap(envs.make(name)), N_ENVS)
-        state = jax.eval_shape(venv.reset, jax.random.PRNGKey(0))
-        jax.eval_shape(venv.step, state, jax.ShapeDtypeStruct((N_ENVS, 2), jnp.float32))
-    assert traced == [2]
+def test_the_physics_step_is_traced_once_per_scene():
+    """Envs of one scene share one traced MJX step (scene.mjx_step: jit, the model an argument): the
+    step of a second env of the point-mass scene holds the very jaxpr of the first one's, where a
+    model closed over (or mjx.step without jit) would trace it again per env."""
+    steps = []
+    for name in ("pointmass-4goal", "pointmass-leftright"):
+        env = envs.wrap(envs.make(name))
+        state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+        steps.append(_nested_steps(jax.make_jaxpr(env.step)(state, jnp.zeros(2)).jaxpr))
+    assert len(steps[0]) == len(steps[1]) == 1, steps
+    assert steps[0][0] is steps[1][0]
