@@ -118,7 +118,21 @@ def pytest_terminal_summary(terminalreporter):
         for secs, key, hit, test in sorted(v, key=lambda c: c[1]):
             if secs > 5:
                 tr.write_line(f"{secs:7.1f}  {name:16s} {key[-10:]:10s} {'hit ' if hit else 'miss'}  {test}")
+    _small_compiles(tr)
     _children_programs(tr)
+
+
+def _small_compiles(tr) -> None:
+    """Where the compiles under 1 s come from (mostly tests' and the package's eager jax calls):
+    the tests with the most of them, and each one's commonest program names."""
+    rows = [(r["test"], [c for c in r["compiles"] if c[1] <= 1]) for r in _ROWS]
+    rows = sorted(((t, v) for t, v in rows if v), key=lambda tv: -sum(c[1] for c in tv[1]))
+    tr.write_sep("-", f"compiles under 1 s: {sum(c[1] for _, v in rows for c in v):,.0f} s in "
+                      f"{sum(len(v) for _, v in rows)} (seconds, count, misses, test: commonest names; the 12 largest)")
+    for test, v in rows[:12]:
+        names = collections.Counter(c[0] for c in v)
+        tr.write_line(f"{sum(c[1] for c in v):7.1f} {len(v):4d} {sum(not c[3] for c in v):4d}  {test}: "
+                      + ", ".join(f"{n} x{k}" for n, k in names.most_common(4)))
 
 
 def _children_programs(tr) -> None:

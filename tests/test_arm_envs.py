@@ -26,6 +26,7 @@ from skill_mjx import envs
 from skill_mjx.envs import arm, arm_tasks
 
 N_ENVS = 2
+ROLLOUT = 100  # steps of random actions per registered task (~30 ms each on a CI core; episodes are 200-300)
 ARM_TASKS = sorted(arm.TASKS)
 
 
@@ -198,13 +199,14 @@ def test_registered_arm_task_runs_finite(compiled, name):
     zero = jnp.zeros(N_ENVS)
     _, m0 = jax.vmap(env.family.evaluate)(state.pipeline_state, state.obs, modes, zero)
     assert not np.any(_np(m0["success"])) and not np.any(_np(state.metrics["success"]))
-    # the task's modes run through the family's wrapped step, an episode of random actions (short of
-    # the auto-reset, which draws any of the family's modes)
+    # the task's modes run through the family's wrapped step, ROLLOUT steps of random actions (short
+    # of the episode's end, whose auto-reset draws any of the family's modes)
     c = compiled(env.family_name)
     state = c.laid_out(6, modes)
     key = jax.random.PRNGKey(7)
     bad = 0.0
-    for _ in range(env.episode_length - 1):
+    assert ROLLOUT < env.episode_length
+    for _ in range(ROLLOUT):
         key, k = jax.random.split(key)
         state = c.step(state, jax.random.uniform(k, (N_ENVS, env.action_size), minval=-1, maxval=1))
         bad += float(state.metrics["nonfinite"].sum())

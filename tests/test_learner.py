@@ -227,7 +227,7 @@ def test_folded_bias_is_the_same_networks_and_the_same_training(learner):
     act = jnp.tanh(jax.random.normal(jax.random.PRNGKey(3), (64, env.action_size)))
     task = jnp.zeros((64,), jnp.int32)
     # non-zero biases, so that the folded row really carries them
-    params = jax.tree.map(lambda x: x + 0.1 * jnp.sin(jnp.arange(x.size, dtype=x.dtype).reshape(x.shape)), ts.params)
+    params = jax.tree.map(lambda x: np.asarray(x) + (0.1 * np.sin(np.arange(x.size)).reshape(x.shape)).astype(x.dtype), ts.params)
 
     def out(lr, p):
         return jnp.sum(lr.nets.q_value(p.q, obs, act, z, task) ** 2) + jnp.sum(lr.nets.policy.apply(p.policy, obs, z)[0] ** 2)
@@ -236,11 +236,13 @@ def test_folded_bias_is_the_same_networks_and_the_same_training(learner):
     # beside the input's own (so the comparisons below are not of one function with itself)
     concats = lambda lr: str(jax.make_jaxpr(lambda p: out(lr, p))(params)).count("concatenate")  # noqa: E731
     assert concats(lf) == concats(lp) + 2 * (len(cfg.q_hidden) + 1 + len(cfg.policy_hidden) + 1)
-    np.testing.assert_allclose(out(lf, params), out(lp, params), rtol=1e-5)
-    gp, gf = jax.grad(lambda p: out(lp, p))(params), jax.grad(lambda p: out(lf, p))(params)
+    # each compiled whole (op by op, these were ~180 small programs)
+    value_and_grad = lambda lr: jax.jit(jax.value_and_grad(lambda p: out(lr, p)))(params)  # noqa: E731
+    (vp, gp), (vf, gf) = value_and_grad(lp), value_and_grad(lf)
+    np.testing.assert_allclose(vf, vp, rtol=1e-5)
     for a, b in zip(jax.tree.leaves((gp.q, gp.policy)), jax.tree.leaves((gf.q, gf.policy))):
-        np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5 * float(jnp.max(jnp.abs(a))))
-    assert float(jnp.max(jnp.abs(gf.q["params"]["MLP_0"]["Dense_0"]["bias"]))) > 0  # the bias row got a gradient
+        np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5 * float(np.max(np.abs(a))))
+    assert float(np.max(np.abs(gf.q["params"]["MLP_0"]["Dense_0"]["bias"]))) > 0  # the bias row got a gradient
     for _ in range(2):
         ts, m = lp.step(ts)
         tsf, mf = lf.step(tsf)

@@ -12,6 +12,7 @@ from skill_mjx.losses import Params, make_loss, masked_means
 from skill_mjx.replay import Transition
 
 OBS, ACT, T, B = 4, 2, 3, 8
+TERMS = ("loss/critic", "loss/actor", "loss/inference")
 
 
 class _Env:
@@ -33,24 +34,31 @@ def _window(cfg, key):
 
 @pytest.fixture(scope="module", params=["gaussian", "bernoulli"])
 def setup(request):
+    """The loss of random params on a random window, its total gradient and each term's gradient."""
     cfg = Config(embedding=request.param, seq_len=4, history=2, policy_hidden=(16,), q_hidden=(16,), inference_hidden=(16,),
                  alpha1=0.1, alpha2=0.1, alpha3=0.1, z_period=4)
     nets = make_networks(cfg, _Env)
-    k = jax.random.split(jax.random.PRNGKey(0), 5)
-    z0, a0, o0 = jnp.zeros(cfg.latent_dim), jnp.zeros(ACT), jnp.zeros(OBS)
-    params = Params(
-        policy=nets.policy.init(k[0], o0, z0), q=nets.q.init(k[1], o0, a0, z0, jnp.zeros(T)),
-        inference=nets.inference.init(k[2], jnp.zeros((cfg.history + 1, OBS)), a0),
-        embedding=nets.embedding.init(k[3], jnp.zeros(T)),
-    )
-    target = jax.tree.map(lambda x: x + 0.01, params.q)
     loss = make_loss(nets)
-    args = (target, nw.RunningStats.create(OBS), _window(cfg, k[4]), hparams_from(cfg), jax.random.PRNGKey(1))
-    return loss, params, args
+
+    @jax.jit  # one program (op by op, the inits, the loss and its 4 gradients were hundreds of small ones)
+    def losses_and_grads(key):
+        k = jax.random.split(key, 5)
+        z0, a0, o0 = jnp.zeros(cfg.latent_dim), jnp.zeros(ACT), jnp.zeros(OBS)
+        params = Params(
+            policy=nets.policy.init(k[0], o0, z0), q=nets.q.init(k[1], o0, a0, z0, jnp.zeros(T)),
+            inference=nets.inference.init(k[2], jnp.zeros((cfg.history + 1, OBS)), a0),
+            embedding=nets.embedding.init(k[3], jnp.zeros(T)),
+        )
+        target = jax.tree.map(lambda x: x + 0.01, params.q)
+        args = (target, nw.RunningStats.create(OBS), _window(cfg, k[4]), hparams_from(cfg), jax.random.PRNGKey(1))
+        grads = {t: jax.grad(lambda p, t=t: loss(p, *args)[1][t])(params) for t in TERMS}
+        return loss(params, *args), jax.grad(lambda p: loss(p, *args)[0])(params), grads
+
+    return jax.device_get(losses_and_grads(jax.random.PRNGKey(0)))
 
 
 def _norms(grads):
-    return {name: float(sum(jnp.sum(jnp.abs(x)) for x in jax.tree.leaves(getattr(grads, name))))
+    return {name: float(sum(np.abs(x).sum() for x in jax.tree.leaves(getattr(grads, name))))
             for name in ("policy", "q", "inference", "embedding")}
 
 
@@ -60,9 +68,8 @@ def _norms(grads):
     ("loss/inference", {"inference"}),
 ])
 def test_gradient_reaches_exactly_its_networks(setup, term, reaches):
-    loss, params, args = setup
-    grads = jax.grad(lambda p: loss(p, *args)[1][term])(params)
-    norms = _norms(grads)
+    _, _, grads = setup
+    norms = _norms(grads[term])
     for name, n in norms.items():
         if name in reaches:
             assert n > 0, f"{term} must move {name}"
@@ -71,19 +78,16 @@ def test_gradient_reaches_exactly_its_networks(setup, term, reaches):
 
 
 def test_total_gradient_is_sum_of_parts(setup):
-    loss, params, args = setup
-    total = jax.grad(lambda p: loss(p, *args)[0])(params)
-    parts = [jax.grad(lambda p, t=t: loss(p, *args)[1][t])(params) for t in ("loss/critic", "loss/actor", "loss/inference")]
-    summed = jax.tree.map(lambda a, b, c: a + b + c, *parts)
+    _, total, grads = setup
+    summed = jax.tree.map(lambda a, b, c: a + b + c, *(grads[t] for t in TERMS))
     for a, b in zip(jax.tree.leaves(total), jax.tree.leaves(summed)):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
 
 
 def test_losses_finite(setup):
-    loss, params, args = setup
-    total, metrics = loss(params, *args)
-    assert bool(jnp.isfinite(total))
-    assert all(bool(jnp.isfinite(v)) for v in metrics.values())
+    (total, metrics), _, _ = setup
+    assert np.isfinite(total)
+    assert all(np.isfinite(v) for v in metrics.values())
 
 
 @pytest.mark.parametrize("use_action", [True, False])

@@ -91,11 +91,17 @@ def local(x):
     return x
 
 
+@jax.jit
+def _first(tree):
+    return jax.tree.map(lambda x: x[0], tree)
+
+
 def unshard(tree):
     """Shard 0 of a sharded tree (params, targets and optimizer states are the same on every shard).
 
-    Over several processes: this process's first shard (the same values), on its own device."""
-    return jax.tree.map(lambda x: local(x)[0], tree)
+    Over several processes: this process's first shard (the same values), on its own device.
+    One program for the whole tree (not one small program per leaf's shape)."""
+    return _first(jax.tree.map(local, tree))
 
 
 @functools.lru_cache(maxsize=None)
