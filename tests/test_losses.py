@@ -51,8 +51,8 @@ def setup(request):
         )
         target = jax.tree.map(lambda x: x + 0.01, params.q)
         args = (target, nw.RunningStats.create(OBS), _window(cfg, k[4]), hparams_from(cfg), jax.random.PRNGKey(1))
-        grads = {t: jax.grad(lambda p, t=t: loss(p, *args)[1][t])(params) for t in TERMS}
-        return loss(params, *args), jax.grad(lambda p: loss(p, *args)[0])(params), grads
+        value, total = jax.value_and_grad(lambda p: loss(p, *args), has_aux=True)(params)
+        return value, total, {t: jax.grad(lambda p, t=t: loss(p, *args)[1][t])(params) for t in TERMS}
 
     return jax.device_get(losses_and_grads(jax.random.PRNGKey(0)))
 
