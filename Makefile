@@ -16,6 +16,12 @@ EXP    ?= experiments/sweep-pointmass-alpha.yaml
 
 .PHONY: help install test pretrain transfer sweep video bench clean
 
+# Tasks of your own (docs/adding-a-task.md): TASK_MODULES=my_tasks/reach.py (files or module names,
+# ':'-separated) is imported by every command before it looks up TASK.
+ifneq ($(TASK_MODULES),)
+export SKILL_MJX_TASK_MODULES := $(TASK_MODULES)
+endif
+
 # JAX's persistent compile cache for the commands that train or evaluate (a second
 # `make pretrain` of the same shapes skips most of its compile: 40 s -> 23 s for the default
 # point-mass run on a 2-core CPU). Not for `make bench`, which times compiles.
@@ -24,7 +30,7 @@ JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.jax_cache
 pretrain transfer sweep video plot eval explore: export JAX_COMPILATION_CACHE_DIR := $(JAX_COMPILATION_CACHE_DIR)
 
 help:
-	@echo "make pretrain TASK=<task|family> [CONFIG=file] [DEVICES=all|N] [ARGS='key=value ...']"
+	@echo "make pretrain TASK=<task|family> [CONFIG=file] [DEVICES=all|N] [TASK_MODULES=my_tasks/reach.py] [ARGS='key=value ...']"
 	@echo "make transfer TASK=<family> CKPT=<run dir> [METHOD=ours|scratch|taskid|noinference]"
 	@echo "make transfer TASK=<family> CKPT=<sweep dir> [POINTS=0,1,2] | METHOD=scratch SEEDS=0,1,2   (one vmapped transfer sweep)"
 	@echo "make sweep EXP=experiments/<sweep>.yaml"

@@ -4,11 +4,11 @@ statistics against hand counts, a task of one's own (docs/adding-a-task.md), Ten
 from __future__ import annotations
 
 import contextlib
-import importlib.util
 import io
 import json
 import math
 import re
+import sys
 from pathlib import Path
 
 import jax
@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from helpers import ROOT, tiny_config
+from helpers import ROOT, in_process_cli, tiny_config
 import skill_mjx
 from skill_mjx import api, envs, evaluate_cli, tblog
 from skill_mjx.train import train, write_run_config
@@ -252,11 +252,12 @@ def test_own_task_from_the_users_folder_trains(tmp_path):
     folder.mkdir()
     (folder / "reach.xml").write_text(_doc_block("xml"))
     (folder / "reach.py").write_text(_doc_block("python"))
-    spec = importlib.util.spec_from_file_location("reach_doc_task", folder / "reach.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)  # registers "reach-updown" (once per process)
-    env = envs.make("reach-updown")
+    # what every command line does with SKILL_MJX_TASK_MODULES (make ... TASK_MODULES=my_tasks/reach.py)
+    assert envs.import_task_modules(str(folder / "reach.py")) == [str(folder / "reach.py")]
+    module = sys.modules["reach"]  # imported under its file name: a later `import reach` is this module
+    env = envs.make("reach-updown")  # registered "reach-updown" (once per process)
     assert isinstance(env, module.Reach) and "reach-updown" in envs.names()
+    assert envs.import_task_modules(str(folder / "reach.py")) and sys.modules["reach"] is module  # imported once
     s = jax.jit(env.reset)(jax.random.PRNGKey(0), 1)
     s = jax.jit(env.step)(s, jnp.array([0.0, -1.0]))
     assert s.obs.shape == (4,) and s.info["extras"].shape == (1,) and bool(jnp.isfinite(s.reward))
@@ -267,7 +268,9 @@ def test_own_task_from_the_users_folder_trains(tmp_path):
     (folder / "escape.xml").write_text('<mujoco><include file="../outside.xml"/></mujoco>')
     with pytest.raises(UnsafeSceneError, match="points outside"):
         load_model("escape.xml", root=str(folder))
-    # a few steps of the compiled learner (train(cfg, env=env) runs the same chunks, plus evaluation and files)
+    # a few steps of the compiled learner (`train(cfg, env=env)` and `make pretrain TASK=reach-updown
+    # TASK_MODULES=my_tasks/reach.py` run the same chunks, plus evaluation and files; the fault suite's runs
+    # train a task module of the tests' own through SKILL_MJX_TASK_MODULES, tests/soak.py)
     from skill_mjx.learner import hparams_from, make_train_step
 
     cfg = tiny_config(task="reach-updown")
@@ -276,6 +279,26 @@ def test_own_task_from_the_users_folder_trains(tmp_path):
     assert int(state.iteration) == cfg.chunk_iters and int(state.updates) > 0
     assert all(np.isfinite(float(m[k])) for k in ("loss/critic", "loss/actor", "loss/inference"))
     assert m["embedding/kl"].shape == (2, 2) and m["episodes"].shape == (2,)
+
+
+def test_task_modules_missing_or_failing_are_one_line(tmp_path, monkeypatch):
+    (tmp_path / "broken.py").write_text("raise RuntimeError('no scene here')\n")
+    (tmp_path / "json.py").write_text("")  # a file named like a module already imported
+    cases = [(str(tmp_path / "json.py"), f"error: SKILL_MJX_TASK_MODULES: {tmp_path / 'json.py'} would replace the "
+                                         f"module 'json' already imported from {json.__file__}; rename the file"),
+             (str(tmp_path / "nope.py"), f"error: SKILL_MJX_TASK_MODULES: no such file: {tmp_path / 'nope.py'}"),
+             (str(tmp_path / "broken.py"), f"error: SKILL_MJX_TASK_MODULES: importing {tmp_path / 'broken.py'} failed: "
+                                           "RuntimeError: no scene here"),
+             ("no_such_tasks_module", "error: SKILL_MJX_TASK_MODULES: importing no_such_tasks_module failed: "
+                                      "ModuleNotFoundError: No module named 'no_such_tasks_module'")]
+    for spec, line in cases:
+        monkeypatch.setenv("SKILL_MJX_TASK_MODULES", spec)
+        rc, out, err = in_process_cli("pretrain", "--task", "pointmass", f"run_dir={tmp_path / 'runs'}")
+        assert (rc, out, err.strip().splitlines()) == (2, "", [line])
+    assert "broken" not in sys.modules and sys.modules["json"] is json and not (tmp_path / "runs").exists()
+    monkeypatch.delenv("SKILL_MJX_TASK_MODULES")
+    rc, _, err = in_process_cli("pretrain", "--task", "reach-downup", f"run_dir={tmp_path / 'runs'}")
+    assert rc == 2 and err.strip().endswith("(a task of your own: SKILL_MJX_TASK_MODULES=path/to/module.py)"), err
 
 
 # ------------------------------------------------------------------ TensorBoard

@@ -201,6 +201,10 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    from skill_mjx import envs
+
+    if (rc := envs.import_task_modules_or_report()) is not None:  # SKILL_MJX_TASK_MODULES: tasks of one's own
+        return rc
     from skill_mjx.checkpoint import CheckpointError, CheckpointWarning
     from skill_mjx.envs import TaskOptionError, UnknownTaskError
     from skill_mjx.envs.scene import UnsafeSceneError

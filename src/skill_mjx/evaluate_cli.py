@@ -282,6 +282,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--samples", type=int, default=None, help="embedding samples per task (default: the run's eval_samples)")
     p.add_argument("--random", action="store_true", help="add the random-action baseline under the same protocol")
     args = p.parse_args(argv)
+    from skill_mjx.envs import import_task_modules_or_report
+
+    if (rc := import_task_modules_or_report()) is not None:  # SKILL_MJX_TASK_MODULES: tasks of one's own
+        return rc
     from skill_mjx.checkpoint import CheckpointError
     from skill_mjx.config import ConfigError
 

@@ -357,6 +357,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--size", default="240x180", help="video frame size WxH")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
+    from skill_mjx.envs import import_task_modules_or_report
+
+    if (rc := import_task_modules_or_report()) is not None:  # SKILL_MJX_TASK_MODULES: tasks of one's own
+        return rc
     from skill_mjx.checkpoint import CheckpointError
     from skill_mjx.config import ConfigError
 

@@ -456,6 +456,8 @@ def main(argv=None) -> int:
     p.add_argument("--samples", type=int, default=8, help="embedding samples per task (default 8)")
     p.add_argument("--seed", type=int, default=0, help="seed of the samples and rollouts")
     args = p.parse_args(argv)
+    if (rc := envs.import_task_modules_or_report()) is not None:  # SKILL_MJX_TASK_MODULES: tasks of one's own
+        return rc
     for path in make_plots(args.run, args.out, args.samples, args.seed):
         print(path)
     return 0

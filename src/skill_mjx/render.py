@@ -227,6 +227,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--camera", default="front", help="camera name (the arm scenes have 'front')")
     p.add_argument("--fps", type=float, default=25.0)
     args = p.parse_args(argv)
+    from skill_mjx.envs import import_task_modules_or_report
+
+    if (rc := import_task_modules_or_report()) is not None:  # SKILL_MJX_TASK_MODULES: tasks of one's own
+        return rc
     try:
         _video_format(args.out)
     except ValueError as e:

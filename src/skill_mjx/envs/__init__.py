@@ -8,11 +8,21 @@ its pretraining task so ``TASK=<family>`` and ``TASK=<task>`` both work.
 A task may take options (keyword arguments of its constructor, named when it
 is registered): the arm tasks take ``place_scale``, the tanh length scale of
 their pretraining rewards' place term (the config key of that name).
+
+Tasks of one's own (docs/adding-a-task.md) reach the command lines through
+``SKILL_MJX_TASK_MODULES``: Python files or module names (``os.pathsep``-separated)
+that each entry point imports (`import_task_modules`) before it resolves a
+task, so the module's ``register`` calls run in every process that needs them.
 """
 
 from __future__ import annotations
 
 import difflib
+import importlib
+import importlib.util
+import os
+import sys
+from pathlib import Path
 from typing import Callable
 
 from skill_mjx.envs import scene as _scene  # noqa: F401  (first, quiet mjx import)
@@ -51,6 +61,62 @@ class TaskOptionError(ValueError):
     """A task option (e.g. place_scale) given to a task that does not take it."""
 
 
+class TaskModuleError(ValueError):
+    """A module of SKILL_MJX_TASK_MODULES that is missing or fails to import."""
+
+
+TASK_MODULES_VAR = "SKILL_MJX_TASK_MODULES"
+
+
+def import_task_modules(spec: str | None = None) -> list[str]:
+    """Import the task modules of `spec` (default: the SKILL_MJX_TASK_MODULES variable): ``os.pathsep``-
+    separated paths of Python files (imported under their file name, so a later ``import`` of the
+    same name is the same module) or dotted module names. Each is imported once per process.
+    Returns the entries imported; raises `TaskModuleError` naming the entry and the cause."""
+    spec = os.environ.get(TASK_MODULES_VAR, "") if spec is None else spec
+    done = []
+    for entry in filter(None, (e.strip() for e in spec.split(os.pathsep))):
+        try:
+            if entry.endswith(".py") or os.sep in entry:
+                path = Path(entry).expanduser().resolve()
+                if not path.is_file():
+                    raise TaskModuleError(f"{TASK_MODULES_VAR}: no such file: {entry}")
+                loaded = sys.modules.get(path.stem)
+                if loaded is not None and Path(getattr(loaded, "__file__", "") or "").resolve() != path:
+                    raise TaskModuleError(f"{TASK_MODULES_VAR}: {entry} would replace the module {path.stem!r} "
+                                          f"already imported from {getattr(loaded, '__file__', None) or 'built-in'}; "
+                                          "rename the file")
+                if loaded is None:
+                    module_spec = importlib.util.spec_from_file_location(path.stem, path)
+                    module = importlib.util.module_from_spec(module_spec)
+                    sys.modules[path.stem] = module
+                    try:
+                        module_spec.loader.exec_module(module)
+                    except BaseException:
+                        del sys.modules[path.stem]
+                        raise
+            else:
+                importlib.import_module(entry)
+        except TaskModuleError:
+            raise
+        except Exception as e:  # the module's own error, on one line
+            cause = str(e).strip().splitlines()[0] if str(e).strip() else ""
+            raise TaskModuleError(f"{TASK_MODULES_VAR}: importing {entry} failed: {type(e).__name__}"
+                                  + (f": {cause}" if cause else "")) from e
+        done.append(entry)
+    return done
+
+
+def import_task_modules_or_report() -> int | None:
+    """`import_task_modules` for an entry point: None when done, 2 after its one error line on stderr."""
+    try:
+        import_task_modules()
+    except TaskModuleError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return None
+
+
 def resolve(name: str, stage: str = "pretrain") -> str:
     """Map a task or family name to a registered task name, or fail naming the closest."""
     if name in FAMILIES:
@@ -64,7 +130,8 @@ def resolve(name: str, stage: str = "pretrain") -> str:
     known = names() + sorted(FAMILIES)
     close = difflib.get_close_matches(name, known, n=1)
     hint = f" (did you mean {close[0]!r}?)" if close else ""
-    raise UnknownTaskError(f"unknown task {name!r}{hint}; known: {', '.join(known)}")
+    own = "" if os.environ.get(TASK_MODULES_VAR) else f" (a task of your own: {TASK_MODULES_VAR}=path/to/module.py)"
+    raise UnknownTaskError(f"unknown task {name!r}{hint}; known: {', '.join(known)}{own}")
 
 
 _CACHE: dict[tuple, Env] = {}
@@ -107,4 +174,4 @@ def _register_builtin() -> None:
 
 _register_builtin()
 
-__all__ = ["Env", "State", "UnknownTaskError", "TaskOptionError", "VmapEnv", "wrap", "make", "for_config", "resolve", "register", "register_family", "names", "FAMILIES"]
+__all__ = ["Env", "State", "UnknownTaskError", "TaskOptionError", "TaskModuleError", "import_task_modules", "import_task_modules_or_report", "VmapEnv", "wrap", "make", "for_config", "resolve", "register", "register_family", "names", "FAMILIES"]
