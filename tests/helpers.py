@@ -43,10 +43,11 @@ def subprocess_env() -> dict:
     return {**SESSION_ENV, **os.environ, "JAX_PLATFORMS": "cpu"}
 
 
-def run_module(*args: str, cwd=None) -> subprocess.CompletedProcess:
-    """`python -m skill_mjx ARGS` in a new process, output captured (the CLI as a user runs it)."""
+def run_module(*args: str, cwd=None, env: dict | None = None) -> subprocess.CompletedProcess:
+    """`python -m skill_mjx ARGS` in a new process, output captured (the CLI as a user runs it);
+    `env`: variables to add (e.g. SKILL_MJX_TASK_MODULES)."""
     return subprocess.run([sys.executable, "-m", "skill_mjx", *args], capture_output=True, text=True,
-                          cwd=cwd or ROOT, env=subprocess_env())
+                          cwd=cwd or ROOT, env={**subprocess_env(), **(env or {})})
 
 
 def in_process_cli(*argv: str) -> tuple[int, str, str]:

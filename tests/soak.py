@@ -35,9 +35,15 @@ import time
 import warnings
 from pathlib import Path
 
+import fast_pointmass
 from helpers import CHUNK, ROOT, TINY, subprocess_env
 
-TASK = "pointmass-leftright"
+# The runs train the point mass's pure-JAX twin (tests/fast_pointmass.py: what is killed is the trainer,
+# not the physics; each process traces and compiles ~3 s and ~11 s less) with the left-right point
+# mass's settings; every process imports it through SKILL_MJX_TASK_MODULES, as a task of one's own.
+TASK = fast_pointmass.NAME
+SETTINGS = ROOT / "experiments" / "pointmass-leftright.yaml"
+TASK_MODULES = {"SKILL_MJX_TASK_MODULES": str(Path(fast_pointmass.__file__).resolve())}
 TIMING = ("chunk_seconds", "env_steps_per_s")
 MODES = ("startup", "chunk", "save", "prune")
 RESUMING = re.compile(r"^resuming .* from checkpoint (\d+) \(chunk (\d+)\)$")
@@ -45,9 +51,13 @@ STOPPED = re.compile(r"^stopped by signal (\d+) after chunk (\d+); checkpoint sa
 PROGRESS = re.compile(r"^\[\s*[\d.]+%\] steps ([\d,]+)/")
 
 
+def _overrides(run_dir: Path, chunks: int, *extra: str) -> list[str]:
+    return [*TINY, f"total_env_steps={chunks * CHUNK}", f"checkpoint_every={CHUNK}", f"run_dir={run_dir.parent}",
+            f"run_name={run_dir.name}", *extra]
+
+
 def pretrain_args(run_dir: Path, chunks: int, *extra: str) -> list[str]:
-    return ["pretrain", "--task", TASK, *TINY, f"total_env_steps={chunks * CHUNK}", f"checkpoint_every={CHUNK}",
-            f"run_dir={run_dir.parent}", f"run_name={run_dir.name}", *extra]
+    return ["pretrain", "--task", TASK, "--config", str(SETTINGS), *_overrides(run_dir, chunks, *extra)]
 
 
 class Proc:
@@ -57,7 +67,8 @@ class Proc:
         self.args = args
         self.started = time.monotonic()
         self.popen = subprocess.Popen([sys.executable, *(prefix or ["-m", "skill_mjx"]), *args], cwd=ROOT,
-                                      env=subprocess_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                      env={**subprocess_env(), **TASK_MODULES}, stdout=subprocess.PIPE,
+                                      stderr=subprocess.PIPE, text=True)
         self.out: list[str] = []
         self.err: list[str] = []
         self.first_progress: float | None = None
@@ -118,10 +129,10 @@ def run_cli(args: list[str], timeout: float = 600) -> tuple[int, list[str], list
 
 
 def tiny_config(run_dir: Path, chunks: int, *extra: str):
-    """The Config that `pretrain_args(run_dir, chunks, *extra)` resolves to (experiments/<task>.yaml + overrides)."""
+    """The Config that `pretrain_args(run_dir, chunks, *extra)` resolves to (SETTINGS + overrides)."""
     from skill_mjx.cli import _config_for
 
-    return _config_for(TASK, None, pretrain_args(run_dir, chunks, *extra)[3:])
+    return _config_for(TASK, str(SETTINGS), _overrides(run_dir, chunks, *extra))
 
 
 def restore_target(cfg):

@@ -171,8 +171,9 @@ def test_observation_matches_data(compiled):
         np.testing.assert_allclose(obs[:, :6], _np(d.qpos[:, :6]), atol=1e-6)
         np.testing.assert_allclose(obs[:, 12:15], _np(d.qpos[:, 6:9]), atol=1e-6)
         # the end effector and the block quaternion against MuJoCo's own kinematics of the same qpos
+        host = jax.device_get(d)  # numpy: indexing it compiles nothing
         for i in range(N_ENVS):
-            mj = mjx.get_data(env.mj_model, jax.tree.map(lambda x, i=i: x[i], d))
+            mj = mjx.get_data(env.mj_model, jax.tree.map(lambda x, i=i: x[i], host))
             mujoco.mj_kinematics(env.mj_model, mj)
             np.testing.assert_allclose(obs[i, 18:21], mj.site_xpos[env.grip_site], atol=0.02)
             np.testing.assert_allclose(obs[i, 24:28], mj.xquat[env.family.block_body], atol=1e-5)

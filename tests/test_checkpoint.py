@@ -16,14 +16,16 @@ import jax
 import numpy as np
 import pytest
 
+import fast_pointmass
 from skill_mjx import checkpoint as ck
 from skill_mjx import envs
 from skill_mjx.checkpoint import CheckpointError, CheckpointWarning, IncompatibleCheckpointError
 from skill_mjx.config import Config
 from skill_mjx.learner import hparams_from, make_train_step
 
-# Same sizes as test_learner, so the persistent compile cache is shared.
-TINY = dict(task="pointmass-leftright", num_envs=4, batch_size=8, seq_len=4, history=2, chunk_iters=20,
+# Same sizes and env as test_learner (the point mass's pure-JAX twin, tests/fast_pointmass.py), so the
+# persistent compile cache is shared; the MJX state's round trip is checked by the fault suite's resumes.
+TINY = dict(task=fast_pointmass.NAME, num_envs=4, batch_size=8, seq_len=4, history=2, chunk_iters=20,
             learning_starts=40, replay_capacity=2000, policy_hidden=(32, 32), q_hidden=(32, 32),
             inference_hidden=(32, 32), updates_per_iter=2)
 
@@ -77,6 +79,23 @@ def test_round_trip_is_bit_exact_and_resumes_bit_exact(world, run):
     old, meta = ck.restore(run, world["target"], world["cfg"], step=100)
     assert meta["step"] == 100
     assert_same(old, world["ts1"])
+
+
+def test_mjx_state_round_trip_is_bit_exact(tmp_path):
+    """The MJX point mass's whole state (this file's other tests train the pure-JAX twin): its
+    `mjx.Data`, of every dtype and some zero-size leaves, with the rest of a fresh TrainState, saves and
+    restores bit for bit (learner.init only, no chunk compiled). After training, tests/test_parallel.py
+    restores a multi-device MJX run's whole state and tests/test_api.py a run's networks."""
+    from mujoco import mjx
+
+    cfg = Config(**{**TINY, "task": "pointmass-leftright"})
+    state = make_train_step(cfg, envs.make(cfg.task), donate=False).init(jax.random.PRNGKey(3), hparams_from(cfg))
+    assert isinstance(state.env_state.pipeline_state, mjx.Data)
+    assert any(np.size(x) == 0 for x in jax.tree.leaves(state.env_state.pipeline_state))
+    assert np.abs(np.asarray(state.env_state.pipeline_state.qpos)).max() > 0  # the reset's start noise
+    ck.save(tmp_path, 1, state, cfg)
+    restored, _ = ck.restore(tmp_path, jax.eval_shape(lambda: state), cfg)
+    assert_same(restored, state)
 
 
 def test_signature_and_meta_are_plain_json(world, run):
@@ -187,7 +206,7 @@ def test_save_killed_at_a_random_moment(world, tmp_path):
 @pytest.mark.parametrize("change, message", [
     ({"embedding": "bernoulli"}, "embedding='gaussian', config has 'bernoulli'"),
     ({"policy_hidden": (64, 64)}, "policy_hidden=[32, 32], config has [64, 64]"),
-    ({"task": "pointmass-3goal"}, "task='pointmass-leftright', config has 'pointmass-3goal'"),
+    ({"task": "pointmass-3goal"}, f"task='{fast_pointmass.NAME}', config has 'pointmass-3goal'"),
 ])
 def test_signature_mismatch_names_key_and_both_values(world, run, change, message):
     other = Config(**{**TINY, **change})

@@ -155,3 +155,39 @@ def test_the_physics_step_is_traced_once_per_scene():
         steps.append(_nested_steps(jax.make_jaxpr(env.step)(state, jnp.zeros(2)).jaxpr))
     assert len(steps[0]) == len(steps[1]) == 1, steps
     assert steps[0][0] is steps[1][0]
+
+
+def test_the_tests_pure_jax_twin_follows_mujocos_own_step():
+    """tests/fast_pointmass.py (the point mass the learner's and fault tests train) against MuJoCo's C
+    step of the point-mass scene: the same states to float32 rounding over 40 control steps of random
+    forces inside the arena, and the same rewards; pushed into a corner for 200 steps, at rest within
+    0.2 mm of where MuJoCo's soft joint limits hold the mass (the twin's edge is a hard clamp)."""
+    import mujoco
+
+    import fast_pointmass
+
+    twin, env = envs.make(fast_pointmass.NAME), envs.make("pointmass-leftright")
+    assert (twin.task_names, twin.obs_size, twin.action_size, twin.episode_length) == (
+        env.task_names, env.obs_size, env.action_size, env.episode_length)
+    step, rng = jax.jit(twin.step), np.random.default_rng(0)
+
+    def both(forces, check_each):
+        state = twin.reset(jax.random.PRNGKey(0), 1)
+        data = mujoco.MjData(env.mj_model)
+        data.qpos[:] = np.asarray(state.pipeline_state.qpos)
+        for u in forces.astype(np.float32):
+            state = step(state, jnp.asarray(u))
+            data.ctrl[:] = u
+            for _ in range(fast_pointmass.SUBSTEPS):
+                mujoco.mj_step(env.mj_model, data)
+            check_each(state, data)
+        return np.asarray(state.obs), np.concatenate([data.qpos, data.qvel])
+
+    def same(state, data):
+        np.testing.assert_allclose(np.asarray(state.obs), np.concatenate([data.qpos, data.qvel]), atol=1e-5)
+        assert float(state.reward) == float(env.in_goal(jnp.asarray(data.qpos, jnp.float32), 1))
+
+    both(rng.uniform(-1, 1, (40, 2)), same)
+    corner, mj = both(np.tile([1.0, -1.0], (200, 1)), lambda *_: None)
+    np.testing.assert_array_equal(corner, [1.0, -1.0, 0.0, 0.0])
+    np.testing.assert_allclose(mj, corner, atol=2e-4)

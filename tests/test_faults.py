@@ -127,7 +127,8 @@ def test_sigkill_at_any_moment_resumes_and_matches_uninterrupted_run(tmp_path, b
     assert stats["kills"] == 3 and stats["moments"]["save"] == 1, (SEED, stats)
     assert max(stats["lost_chunks"]) <= 1 and stats["restored"] >= 2, (SEED, stats)
     n = soak.assert_same_run(background.wait(), tmp_path / "interrupted", *target)
-    assert n > 100  # every leaf of the state: params, targets, optimizer, replay, env state, keys, counters
+    # every leaf of the state: params, targets, optimizer, replay, env state, keys, counters
+    assert n == len(jax.tree.leaves(target[1])) > 50
     print(f"seed {SEED}: {json.dumps({k: v for k, v in stats.items() if k != 'events'})}")
 
 

@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import fast_pointmass
 from skill_mjx import envs
 from skill_mjx.config import Config, ConfigError, from_dict
 from skill_mjx.learner import hparams_from, make_train_step
@@ -14,7 +15,7 @@ from skill_mjx.learner import hparams_from, make_train_step
 # tested; the `learner` fixture's program is also the cond gate of the mask-gate test, the float32
 # side of the bfloat16 test and the unfolded side of the fold_bias test (each compile is ~20 s on 2
 # CPU cores).
-TINY = dict(task="pointmass-leftright", num_envs=4, batch_size=8, seq_len=4, history=2, chunk_iters=20,
+TINY = dict(task=fast_pointmass.NAME, num_envs=4, batch_size=8, seq_len=4, history=2, chunk_iters=20,
             learning_starts=40, replay_capacity=2000, policy_hidden=(32, 32), q_hidden=(32, 32),
             inference_hidden=(32, 32), updates_per_iter=2)
 
@@ -165,20 +166,25 @@ def test_one_flat_adam_equals_optax_per_network(max_grad_norm, switch):
     o_a = actor.init({"policy": params.policy, "embedding": params.embedding})
     o_q, o_i = q_opt.init(params.q), inf_opt.init(params.inference)
     state = adam_init(params)
-    for step in range(1, 5):
-        grads = make(2.0)
+
+    @jax.jit  # both sides of one step as one program (op by op, they were ~110 small compiles)
+    def both(grads, state, o_a, o_q, o_i, embedding_rate):
         u, state, finite = adam_step(grads, state, hp, max_grad_norm)
-        got = ravel_pytree(params)[1](u)
         u_a, o_a = actor.update({"policy": grads.policy, "embedding": grads.embedding}, o_a)
         u_q, o_q = q_opt.update(grads.q, o_q)
         u_i, o_i = inf_opt.update(grads.inference, o_i)
         want = Params(policy=jax.tree.map(lambda x: 1e-2 * x, u_a["policy"]), q=u_q, inference=u_i,
-                      embedding=jax.tree.map(lambda x: (1e-2 if step <= switch else 5e-4) * x, u_a["embedding"]))
+                      embedding=jax.tree.map(lambda x: embedding_rate * x, u_a["embedding"]))
+        return ravel_pytree(params)[1](u), want, finite, (state, o_a, o_q, o_i)
+
+    for step in range(1, 5):
+        got, want, finite, (state, o_a, o_q, o_i) = both(make(2.0), state, o_a, o_q, o_i,
+                                                          jnp.float32(1e-2 if step <= switch else 5e-4))
         assert bool(finite)
         for g_, w_ in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
             np.testing.assert_allclose(g_, w_, rtol=2e-5, atol=1e-9)
     bad = jax.tree.map(lambda x: x.at[0].set(jnp.nan), make(1.0))
-    assert not bool(adam_step(bad, state, hp, max_grad_norm)[2])
+    assert not bool(jax.jit(adam_step, static_argnums=3)(bad, state, hp, max_grad_norm)[2])
 
 
 def test_bfloat16_compute_matches_float32_and_trains(learner):
@@ -196,8 +202,8 @@ def test_bfloat16_compute_matches_float32_and_trains(learner):
     z = jax.random.normal(jax.random.PRNGKey(2), (64, l32.nets.z_dim))
     act = jnp.tanh(jax.random.normal(jax.random.PRNGKey(3), (64, env.action_size)))
     task = jnp.zeros((64,), jnp.int32)
-    q32, q16 = (lr.nets.q_value(ts.params.q, obs, act, z, task) for lr in (l32, l16))
-    m32, m16 = (lr.nets.policy.apply(ts.params.policy, obs, z)[0] for lr in (l32, l16))
+    q32, q16 = (jax.jit(lr.nets.q_value)(ts.params.q, obs, act, z, task) for lr in (l32, l16))
+    m32, m16 = (jax.jit(lr.nets.policy.apply)(ts.params.policy, obs, z)[0] for lr in (l32, l16))
     assert q16.dtype == m16.dtype == jnp.float32
     for a, b in ((q32, q16), (m32, m16)):
         scale = float(jnp.max(jnp.abs(a)))
@@ -208,7 +214,7 @@ def test_bfloat16_compute_matches_float32_and_trains(learner):
         ts16, m = l16.step(ts16)
     assert int(ts16.updates) > 0 and float(m["learner/skipped_updates"]) == 0.0
     assert np.isfinite(float(m["loss/critic"])) and all(
-        bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(ts16.params))
+        np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(ts16.params))
 
 
 def test_folded_bias_is_the_same_networks_and_the_same_training(learner):

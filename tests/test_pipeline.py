@@ -1,6 +1,7 @@
 """Pretrain -> checkpoint -> resume / transfer, sweeps and the CLI's bad-input path."""
 
 import json
+import os
 import shutil
 
 import jax
@@ -8,12 +9,22 @@ import numpy as np
 import pytest
 import yaml
 
+import fast_pointmass
 from helpers import CHUNK, TINY, cli_here, run_module, tiny_config
 from skill_mjx import checkpoint
 from skill_mjx.config import Config
 from skill_mjx.learner import hparams_from
 from skill_mjx.train import train
 from skill_mjx.transfer import load_skills, run_transfer
+
+# The pipeline's runs train the point mass's pure-JAX twin family (tests/fast_pointmass.py: pretraining on
+# the left-right twin, transfer to the sequence twin) with the point mass's experiment files; the
+# processes started here import it through SKILL_MJX_TASK_MODULES. The MJX point mass's pipeline runs in
+# tests/test_api.py (pretrain, load, transfer) and tests/test_parallel.py (the CLI over processes).
+FAMILY, TASK = fast_pointmass.FAMILY, fast_pointmass.NAME
+PRETRAIN = ["--task", FAMILY, "--config", "experiments/pointmass.yaml"]
+TWIN = {"SKILL_MJX_TASK_MODULES": os.path.abspath(fast_pointmass.__file__)}
+
 
 def _leaves(tree):
     return [np.asarray(x) for x in jax.tree.leaves(tree)]
@@ -27,7 +38,7 @@ def _strip(records):
 def pretrained(tmp_path_factory):
     """A tiny point-mass pretraining run of 4 chunks, through the CLI."""
     root = tmp_path_factory.mktemp("runs")
-    res = run_module("pretrain", "--task", "pointmass", *TINY, "total_env_steps=400", f"run_dir={root}", "run_name=pre")
+    res = run_module("pretrain", *PRETRAIN, *TINY, "total_env_steps=400", f"run_dir={root}", "run_name=pre", env=TWIN)
     assert res.returncode == 0, res.stderr
     return root / "pre"
 
@@ -36,10 +47,10 @@ def test_resume_in_new_process_is_bit_identical(tmp_path, pretrained):
     straight = yaml.safe_load((pretrained / "config.yaml").read_text())
     assert straight["total_env_steps"] == 400
     # half the run, then a new process resumes it to the full length
-    res = run_module("pretrain", "--task", "pointmass", *TINY, "total_env_steps=200", f"run_dir={tmp_path}", "run_name=half")
+    res = run_module("pretrain", *PRETRAIN, *TINY, "total_env_steps=200", f"run_dir={tmp_path}", "run_name=half", env=TWIN)
     assert res.returncode == 0, res.stderr
     assert checkpoint.list_checkpoints(tmp_path / "half") == [200]
-    res = run_module("pretrain", "--resume", "--run", str(tmp_path / "half"), "total_env_steps=400")
+    res = run_module("pretrain", "--resume", "--run", str(tmp_path / "half"), "total_env_steps=400", env=TWIN)
     assert res.returncode == 0, res.stderr
     assert "resuming" in res.stdout
     cfg = Config(**{**straight, "policy_hidden": tuple(straight["policy_hidden"]), "q_hidden": tuple(straight["q_hidden"]),
@@ -70,10 +81,10 @@ def test_transfer_keeps_frozen_policy_bit_identical(tmp_path, pretrained):
     skills_before, pre_cfg = load_skills(pretrained)
     before = _leaves(skills_before.policy)
     cfg = tiny_config(total_env_steps=1000, z_period=10, history=0, run_dir=str(tmp_path), run_name="transfer")
-    result, skills = run_transfer(cfg, "pointmass", "ours", str(pretrained), verbose=False)
+    result, skills = run_transfer(cfg, FAMILY, "ours", str(pretrained), verbose=False)
     assert result.history[-1]["updates"] > 0
     info = json.loads((result.run_dir / "transfer.json").read_text())  # what load/plot/eval read back
-    assert info == {"family": "pointmass", "method": "ours", "ckpt": str(pretrained), "z_period": 10}
+    assert info == {"family": FAMILY, "method": "ours", "ckpt": str(pretrained), "z_period": 10}
     for x, y in zip(before, _leaves(skills.policy)):
         np.testing.assert_array_equal(x, y)
     # the transfer state holds only the controller: no tensor of the frozen skills is trained
@@ -86,23 +97,23 @@ def test_transfer_keeps_frozen_policy_bit_identical(tmp_path, pretrained):
 def test_transfer_cli_scratch_and_method_checks(tmp_path, pretrained):
     """The CLI's transfer path (scratch: no checkpoint) and its method checks; `ours` through
     run_transfer is test_transfer_keeps_frozen_policy_bit_identical, the same code below the CLI."""
-    res = cli_here("transfer", "--task", "pointmass", "--method", "taskid", "--ckpt", str(pretrained))
+    res = cli_here("transfer", "--task", FAMILY, "--method", "taskid", "--ckpt", str(pretrained))
     assert res.returncode == 2 and "needs skills pretrained with embedding=taskid" in res.stderr
-    res = run_module("transfer", "--task", "pointmass", "--method", "scratch", *TINY, "total_env_steps=500",
-                     f"run_dir={tmp_path}", "run_name=s")
+    res = run_module("transfer", "--task", FAMILY, "--config", "experiments/transfer-pointmass.yaml", "--method",
+                     "scratch", *TINY, "total_env_steps=500", f"run_dir={tmp_path}", "run_name=s", env=TWIN)
     assert res.returncode == 0, res.stderr
     info = json.loads((tmp_path / "s" / "transfer.json").read_text())
-    assert info == {"family": "pointmass", "method": "scratch", "ckpt": None, "z_period": 1}
+    assert info == {"family": FAMILY, "method": "scratch", "ckpt": None, "z_period": 1}
 
 
 def test_sweep_one_point_per_axis(tmp_path):
     sweep = tmp_path / "sweep.yaml"
     sweep.write_text(yaml.safe_dump({
-        "task": "pointmass-leftright", **{k: yaml.safe_load(v) for k, v in (o.split("=") for o in TINY)},
+        "task": TASK, **{k: yaml.safe_load(v) for k, v in (o.split("=") for o in TINY)},
         "total_env_steps": 200, "run_dir": str(tmp_path), "run_name": "sw",
         "grid": {"alpha1": ["1e-2"], "alpha2": [0.0, 0.01], "alpha3": [0.05], "seed": [0]},  # "1e-2": YAML's string
     }))
-    res = run_module("sweep", "--exp", str(sweep))
+    res = run_module("sweep", "--exp", str(sweep), env=TWIN)
     assert res.returncode == 0, res.stderr
     points = json.loads((tmp_path / "sw" / "points.json").read_text())
     assert [p["point"]["alpha2"] for p in points] == [0.0, 0.01]
@@ -177,27 +188,27 @@ def test_transfer_sweep_points_equal_single_transfers(tmp_path, pretrained):
     # the fixture's settings with another seed: its programs, already in the compile cache
     pre2 = train(read_run_config(pretrained).replace(seed=1, run_dir=str(tmp_path), run_name="pre2"), verbose=False).run_dir
     cfg = tiny_config(total_env_steps=400, z_period=10, history=0, run_dir=str(tmp_path))
-    run_dir, summary, states = run_transfer_sweep(cfg.replace(run_name="tsw"), "pointmass", "ours",
+    run_dir, summary, states = run_transfer_sweep(cfg.replace(run_name="tsw"), FAMILY, "ours",
                                                   [pretrained, pre2], seeds=[3, 4], verbose=False)
     assert [p["point"] for p in summary] == [{"seed": 3, "ckpt": str(pretrained)}, {"seed": 4, "ckpt": str(pre2)}]
-    single, _ = run_transfer(cfg.replace(seed=4, run_name="one"), "pointmass", "ours", str(pre2), verbose=False)
+    single, _ = run_transfer(cfg.replace(seed=4, run_name="one"), FAMILY, "ours", str(pre2), verbose=False)
     point = lambda i: _leaves(jax.tree.map(lambda a: a[i], states.params))  # noqa: E731
     for x, y in zip(point(1), _leaves(single.state.params)):
         np.testing.assert_allclose(x, y, rtol=2e-4, atol=2e-5)
     assert summary[1]["success"] == pytest.approx(single.evals[-1]["success"], abs=1e-6)
-    other = make_train_step(single.learner.config, transfer_env("pointmass", "ours", load_skills(pretrained)[0], 10))
+    other = make_train_step(single.learner.config, transfer_env(FAMILY, "ours", load_skills(pretrained)[0], 10))
     assert other.step.lower(single.state).as_text() == single.learner.step.lower(single.state).as_text()
     assert any(not np.allclose(x, y) for x, y in zip(point(0), point(1)))  # other skills, other seed
     for i, ckpt in enumerate([pretrained, pre2]):
         info = json.loads((run_dir / "points" / str(i) / "transfer.json").read_text())
-        assert info == {"family": "pointmass", "method": "ours", "ckpt": str(ckpt), "z_period": 10}
+        assert info == {"family": FAMILY, "method": "ours", "ckpt": str(ckpt), "z_period": 10}
 
     tiny = [*TINY, "total_env_steps=200", "z_period=10", "history=0", f"run_dir={tmp_path}"]
-    res = cli_here("transfer", "--task", "pointmass", "--method", "ours", "--ckpt", str(tmp_path / "nope"), *tiny)
+    res = cli_here("transfer", "--task", FAMILY, "--method", "ours", "--ckpt", str(tmp_path / "nope"), *tiny)
     assert res.returncode == 2 and "pretraining run folder not found" in res.stderr
-    res = cli_here("transfer", "--task", "pointmass", "--method", "ours", "--ckpt", str(run_dir), "--points", "5", *tiny)
+    res = cli_here("transfer", "--task", FAMILY, "--method", "ours", "--ckpt", str(run_dir), "--points", "5", *tiny)
     assert res.returncode == 2 and "--points [5] not in sweep" in res.stderr
-    res = cli_here("transfer", "--task", "pointmass", "--method", "scratch", "--ckpt", f"{pretrained},{pre2}", *tiny)
+    res = cli_here("transfer", "--task", FAMILY, "--method", "scratch", "--ckpt", f"{pretrained},{pre2}", *tiny)
     assert res.returncode == 2 and "give seeds, not checkpoints" in res.stderr
 
 
@@ -211,7 +222,7 @@ def test_skills_export_stands_in_for_its_run(tmp_path, pretrained):
 
     source = tmp_path / "source"  # a copy of the run, deleted once exported: the export stands alone
     shutil.copytree(pretrained, source)
-    res = run_module("export", "--run", str(source), "--to", str(tmp_path / "skills"))
+    res = run_module("export", "--run", str(source), "--to", str(tmp_path / "skills"), env=TWIN)
     assert res.returncode == 0, res.stderr
     shutil.rmtree(source)
     dest = tmp_path / "skills"
@@ -229,7 +240,7 @@ def test_skills_export_stands_in_for_its_run(tmp_path, pretrained):
     for x, y in zip(_leaves((a.policy, a.embedding, a.inference, a.norm)), _leaves((b.policy, b.embedding, b.inference, b.norm))):
         np.testing.assert_array_equal(x, y)
     cfg = tiny_config(total_env_steps=400, z_period=10, history=0, run_dir=str(tmp_path))
-    _, summary, states = run_transfer_sweep(cfg.replace(run_name="tsw"), "pointmass", "ours", [pretrained, dest],
+    _, summary, states = run_transfer_sweep(cfg.replace(run_name="tsw"), FAMILY, "ours", [pretrained, dest],
                                             seeds=[3, 3], verbose=False)
     for x in _leaves(states.params):
         np.testing.assert_array_equal(x[0], x[1])
@@ -274,7 +285,8 @@ def test_skills_export_refuses_bad_input_and_leaves_nothing(tmp_path, pretrained
 def test_time_limit_stops_after_a_chunk_and_the_run_resumes(tmp_path):
     """time_limit_s: the loop stops after the chunk that passes it, with a final evaluation and
     checkpoint there; resuming without the limit goes on to total_env_steps."""
-    cfg = tiny_config(total_env_steps=3 * CHUNK, eval_every=0, time_limit_s=1e-6, run_dir=str(tmp_path), run_name="capped")
+    cfg = tiny_config(task=TASK, total_env_steps=3 * CHUNK, eval_every=0, time_limit_s=1e-6, run_dir=str(tmp_path),
+                      run_name="capped")
     res = train(cfg, verbose=False)
     assert res.time_limited and not res.interrupted
     assert [r["env_steps"] for r in res.history] == [CHUNK]
@@ -291,7 +303,7 @@ def test_sweep_time_limit_saves_every_point_where_it_stopped(tmp_path):
 
     sweep = tmp_path / "sweep.yaml"
     sweep.write_text(yaml.safe_dump({
-        "task": "pointmass-leftright", **{k: yaml.safe_load(v) for k, v in (o.split("=") for o in TINY)},
+        "task": TASK, **{k: yaml.safe_load(v) for k, v in (o.split("=") for o in TINY)},
         "total_env_steps": 5 * CHUNK, "time_limit_s": 1e-6, "grid": {"seed": [0, 1]}}))
     run_dir, summary, _ = run_sweep(sweep, verbose=False, run_dir=str(tmp_path), overrides={"run_name": "sw"})
     assert [(s["env_steps"], s["time_limited"]) for s in summary] == [(CHUNK, True)] * 2

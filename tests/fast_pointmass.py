@@ -1,0 +1,96 @@
+"""A pure-JAX twin of the point mass family for the tests of the trainer's own logic.
+
+The learner's, checkpoint, pipeline and fault tests (tests/test_learner.py, tests/test_checkpoint.py,
+tests/test_pipeline.py, tests/soak.py) check the trainer — one trace per run, sweeps, gates,
+bfloat16, folded biases, the tuned α3, checkpoints, resume, transfer, export, kills — not the
+physics, yet each of their programs holds the env step: on 2 CPU cores an MJX point-mass step is
+~11 s of a tiny chunk's ~31 s compile (the slide limits' constraint solver about half of it) and
+~3 s of its tracing. This twin (the idea of Brax's ``fast`` env) keeps the point mass's tasks
+(left-right, and the sequence transfer task, as the family ``fast-pointmass``), goals, rewards,
+observation, action and episodes, and integrates the same 2-D mass in closed form: MuJoCo's Euler
+step with implicit damping (v' = (v + h·gear·u/m) / (1 + h·damping/m), q' = q + h·v'), with the
+arena's edge a hard clamp where MuJoCo has soft joint limits. tests/test_envs.py checks it against
+MuJoCo's own step. Processes import it through SKILL_MJX_TASK_MODULES, as a task of one's own.
+
+The MJX point mass itself trains in the end-to-end learning test, the API, explore and plot tests
+and the multi-device and two-process runs (tests/test_parallel.py), and its whole state goes
+through a checkpoint in tests/test_checkpoint.py.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from skill_mjx import envs
+from skill_mjx.envs.base import State
+from skill_mjx.envs.pointmass import TASKS, PointMass, PointMassSequence
+
+NAME, SEQUENCE, FAMILY = "fast-pointmass-leftright", "fast-pointmass-sequence", "fast-pointmass"
+H, SUBSTEPS, GEAR, DAMPING, MASS, EDGE = 0.01, 5, 2.0, 2.0, 1.0, 1.0  # envs_xml/pointmass.xml
+
+
+@struct.dataclass
+class Point:
+    """The physics state: what the wrappers' non-finite guard reads (qpos, qvel)."""
+
+    qpos: jax.Array
+    qvel: jax.Array
+
+
+class _Twin:
+    """The physics of the twin; tasks, goals, rewards and success are the point mass's own."""
+
+    def _fresh(self, key: jax.Array, task: jax.Array | None) -> State:
+        """PointMass.reset without MJX: the task drawn or given, the mass near the centre, at rest."""
+        k_task, k_pos = jax.random.split(key)
+        if task is None:
+            task = jax.random.randint(k_task, (), 0, self.num_tasks)
+        qpos = jax.random.uniform(k_pos, (2,), minval=-1.0, maxval=1.0) * self.spec.start_noise
+        data = Point(qpos, jnp.zeros((2,)))
+        zero = jnp.zeros((), jnp.float32)
+        return State(pipeline_state=data, obs=self._obs(data), reward=zero, done=zero, metrics={"success": zero},
+                     info={"task": jnp.asarray(task, jnp.int32)})
+
+    def step(self, state: State, action: jax.Array) -> State:
+        force = GEAR * jnp.clip(action, -1.0, 1.0)
+
+        def substep(_, qv):
+            q, v = qv
+            v = (v + H * force / MASS) / (1.0 + H * DAMPING / MASS)
+            q = q + H * v
+            return jnp.clip(q, -EDGE, EDGE), jnp.where(jnp.abs(q) >= EDGE, 0.0, v)
+
+        q, v = jax.lax.fori_loop(0, SUBSTEPS, substep, (state.pipeline_state.qpos, state.pipeline_state.qvel))
+        data = Point(q, v)
+        success, info = self._success(state, q)
+        return state.replace(pipeline_state=data, obs=self._obs(data), reward=self._reward(state, q, success),
+                             done=jnp.zeros((), jnp.float32), metrics={"success": success}, info=info)
+
+
+class FastPointMass(_Twin, PointMass):
+    def __init__(self):
+        super().__init__(TASKS["pointmass-leftright"])
+        self.name = NAME
+
+    def reset(self, key: jax.Array, task: jax.Array | None = None) -> State:
+        return self._fresh(key, task)
+
+
+class FastPointMassSequence(_Twin, PointMassSequence):
+    """The transfer task pointmass-sequence (left goal, then right; the phase flag an extra)."""
+
+    def __init__(self):
+        super().__init__()
+        self.name = SEQUENCE
+
+    def reset(self, key: jax.Array, task: jax.Array | None = None) -> State:
+        state = self._fresh(key, jnp.zeros((), jnp.int32))
+        return state.replace(info=dict(state.info, extras=jnp.zeros((1,), jnp.float32)))
+
+
+if NAME not in envs.names():
+    envs.register(NAME, FastPointMass)
+    envs.register(SEQUENCE, FastPointMassSequence)
+    envs.register_family(FAMILY, NAME, SEQUENCE)
