@@ -19,6 +19,8 @@ through a checkpoint in tests/test_checkpoint.py.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -29,6 +31,7 @@ from skill_mjx.envs.pointmass import TASKS, PointMass, PointMassSequence
 
 NAME, SEQUENCE, FAMILY = "fast-pointmass-leftright", "fast-pointmass-sequence", "fast-pointmass"
 H, SUBSTEPS, GEAR, DAMPING, MASS, EDGE = 0.01, 5, 2.0, 2.0, 1.0, 1.0  # envs_xml/pointmass.xml
+ENV = {"SKILL_MJX_TASK_MODULES": str(Path(__file__).resolve())}  # what a started process needs to find the twin
 
 
 @struct.dataclass

@@ -43,7 +43,6 @@ from helpers import CHUNK, ROOT, TINY, subprocess_env
 # mass's settings; every process imports it through SKILL_MJX_TASK_MODULES, as a task of one's own.
 TASK = fast_pointmass.NAME
 SETTINGS = ROOT / "experiments" / "pointmass-leftright.yaml"
-TASK_MODULES = {"SKILL_MJX_TASK_MODULES": str(Path(fast_pointmass.__file__).resolve())}
 TIMING = ("chunk_seconds", "env_steps_per_s")
 MODES = ("startup", "chunk", "save", "prune")
 RESUMING = re.compile(r"^resuming .* from checkpoint (\d+) \(chunk (\d+)\)$")
@@ -67,7 +66,7 @@ class Proc:
         self.args = args
         self.started = time.monotonic()
         self.popen = subprocess.Popen([sys.executable, *(prefix or ["-m", "skill_mjx"]), *args], cwd=ROOT,
-                                      env={**subprocess_env(), **TASK_MODULES}, stdout=subprocess.PIPE,
+                                      env={**subprocess_env(), **fast_pointmass.ENV}, stdout=subprocess.PIPE,
                                       stderr=subprocess.PIPE, text=True)
         self.out: list[str] = []
         self.err: list[str] = []

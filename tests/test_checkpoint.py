@@ -24,7 +24,7 @@ from skill_mjx.config import Config
 from skill_mjx.learner import hparams_from, make_train_step
 
 # Same sizes and env as test_learner (the point mass's pure-JAX twin, tests/fast_pointmass.py), so the
-# persistent compile cache is shared; the MJX state's round trip is checked by the fault suite's resumes.
+# persistent compile cache is shared; the MJX state's round trip is test_mjx_state_round_trip_is_bit_exact.
 TINY = dict(task=fast_pointmass.NAME, num_envs=4, batch_size=8, seq_len=4, history=2, chunk_iters=20,
             learning_starts=40, replay_capacity=2000, policy_hidden=(32, 32), q_hidden=(32, 32),
             inference_hidden=(32, 32), updates_per_iter=2)

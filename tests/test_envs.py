@@ -158,7 +158,7 @@ def test_the_physics_step_is_traced_once_per_scene():
 
 
 def test_the_tests_pure_jax_twin_follows_mujocos_own_step():
-    """tests/fast_pointmass.py (the point mass the learner's and fault tests train) against MuJoCo's C
+    """tests/fast_pointmass.py (what the trainer's tests train, its module docstring) against MuJoCo's C
     step of the point-mass scene: the same states to float32 rounding over 40 control steps of random
     forces inside the arena, and the same rewards; pushed into a corner for 200 steps, at rest within
     0.2 mm of where MuJoCo's soft joint limits hold the mass (the twin's edge is a hard clamp)."""

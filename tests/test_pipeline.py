@@ -1,7 +1,6 @@
 """Pretrain -> checkpoint -> resume / transfer, sweeps and the CLI's bad-input path."""
 
 import json
-import os
 import shutil
 
 import jax
@@ -23,7 +22,6 @@ from skill_mjx.transfer import load_skills, run_transfer
 # tests/test_api.py (pretrain, load, transfer) and tests/test_parallel.py (the CLI over processes).
 FAMILY, TASK = fast_pointmass.FAMILY, fast_pointmass.NAME
 PRETRAIN = ["--task", FAMILY, "--config", "experiments/pointmass.yaml"]
-TWIN = {"SKILL_MJX_TASK_MODULES": os.path.abspath(fast_pointmass.__file__)}
 
 
 def _leaves(tree):
@@ -36,9 +34,9 @@ def _strip(records):
 
 @pytest.fixture(scope="module")
 def pretrained(tmp_path_factory):
-    """A tiny point-mass pretraining run of 4 chunks, through the CLI."""
+    """A tiny pretraining run of the twin family, 4 chunks, through the CLI."""
     root = tmp_path_factory.mktemp("runs")
-    res = run_module("pretrain", *PRETRAIN, *TINY, "total_env_steps=400", f"run_dir={root}", "run_name=pre", env=TWIN)
+    res = run_module("pretrain", *PRETRAIN, *TINY, "total_env_steps=400", f"run_dir={root}", "run_name=pre", env=fast_pointmass.ENV)
     assert res.returncode == 0, res.stderr
     return root / "pre"
 
@@ -47,10 +45,10 @@ def test_resume_in_new_process_is_bit_identical(tmp_path, pretrained):
     straight = yaml.safe_load((pretrained / "config.yaml").read_text())
     assert straight["total_env_steps"] == 400
     # half the run, then a new process resumes it to the full length
-    res = run_module("pretrain", *PRETRAIN, *TINY, "total_env_steps=200", f"run_dir={tmp_path}", "run_name=half", env=TWIN)
+    res = run_module("pretrain", *PRETRAIN, *TINY, "total_env_steps=200", f"run_dir={tmp_path}", "run_name=half", env=fast_pointmass.ENV)
     assert res.returncode == 0, res.stderr
     assert checkpoint.list_checkpoints(tmp_path / "half") == [200]
-    res = run_module("pretrain", "--resume", "--run", str(tmp_path / "half"), "total_env_steps=400", env=TWIN)
+    res = run_module("pretrain", "--resume", "--run", str(tmp_path / "half"), "total_env_steps=400", env=fast_pointmass.ENV)
     assert res.returncode == 0, res.stderr
     assert "resuming" in res.stdout
     cfg = Config(**{**straight, "policy_hidden": tuple(straight["policy_hidden"]), "q_hidden": tuple(straight["q_hidden"]),
@@ -100,7 +98,7 @@ def test_transfer_cli_scratch_and_method_checks(tmp_path, pretrained):
     res = cli_here("transfer", "--task", FAMILY, "--method", "taskid", "--ckpt", str(pretrained))
     assert res.returncode == 2 and "needs skills pretrained with embedding=taskid" in res.stderr
     res = run_module("transfer", "--task", FAMILY, "--config", "experiments/transfer-pointmass.yaml", "--method",
-                     "scratch", *TINY, "total_env_steps=500", f"run_dir={tmp_path}", "run_name=s", env=TWIN)
+                     "scratch", *TINY, "total_env_steps=500", f"run_dir={tmp_path}", "run_name=s", env=fast_pointmass.ENV)
     assert res.returncode == 0, res.stderr
     info = json.loads((tmp_path / "s" / "transfer.json").read_text())
     assert info == {"family": FAMILY, "method": "scratch", "ckpt": None, "z_period": 1}
@@ -113,7 +111,7 @@ def test_sweep_one_point_per_axis(tmp_path):
         "total_env_steps": 200, "run_dir": str(tmp_path), "run_name": "sw",
         "grid": {"alpha1": ["1e-2"], "alpha2": [0.0, 0.01], "alpha3": [0.05], "seed": [0]},  # "1e-2": YAML's string
     }))
-    res = run_module("sweep", "--exp", str(sweep), env=TWIN)
+    res = run_module("sweep", "--exp", str(sweep), env=fast_pointmass.ENV)
     assert res.returncode == 0, res.stderr
     points = json.loads((tmp_path / "sw" / "points.json").read_text())
     assert [p["point"]["alpha2"] for p in points] == [0.0, 0.01]
@@ -222,7 +220,7 @@ def test_skills_export_stands_in_for_its_run(tmp_path, pretrained):
 
     source = tmp_path / "source"  # a copy of the run, deleted once exported: the export stands alone
     shutil.copytree(pretrained, source)
-    res = run_module("export", "--run", str(source), "--to", str(tmp_path / "skills"), env=TWIN)
+    res = run_module("export", "--run", str(source), "--to", str(tmp_path / "skills"), env=fast_pointmass.ENV)
     assert res.returncode == 0, res.stderr
     shutil.rmtree(source)
     dest = tmp_path / "skills"

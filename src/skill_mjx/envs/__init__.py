@@ -74,27 +74,11 @@ def import_task_modules(spec: str | None = None) -> list[str]:
     same name is the same module) or dotted module names. Each is imported once per process.
     Returns the entries imported; raises `TaskModuleError` naming the entry and the cause."""
     spec = os.environ.get(TASK_MODULES_VAR, "") if spec is None else spec
-    done = []
-    for entry in filter(None, (e.strip() for e in spec.split(os.pathsep))):
+    entries = [e.strip() for e in spec.split(os.pathsep) if e.strip()]
+    for entry in entries:
         try:
             if entry.endswith(".py") or os.sep in entry:
-                path = Path(entry).expanduser().resolve()
-                if not path.is_file():
-                    raise TaskModuleError(f"{TASK_MODULES_VAR}: no such file: {entry}")
-                loaded = sys.modules.get(path.stem)
-                if loaded is not None and Path(getattr(loaded, "__file__", "") or "").resolve() != path:
-                    raise TaskModuleError(f"{TASK_MODULES_VAR}: {entry} would replace the module {path.stem!r} "
-                                          f"already imported from {getattr(loaded, '__file__', None) or 'built-in'}; "
-                                          "rename the file")
-                if loaded is None:
-                    module_spec = importlib.util.spec_from_file_location(path.stem, path)
-                    module = importlib.util.module_from_spec(module_spec)
-                    sys.modules[path.stem] = module
-                    try:
-                        module_spec.loader.exec_module(module)
-                    except BaseException:
-                        del sys.modules[path.stem]
-                        raise
+                _import_file(entry)
             else:
                 importlib.import_module(entry)
         except TaskModuleError:
@@ -103,8 +87,28 @@ def import_task_modules(spec: str | None = None) -> list[str]:
             cause = str(e).strip().splitlines()[0] if str(e).strip() else ""
             raise TaskModuleError(f"{TASK_MODULES_VAR}: importing {entry} failed: {type(e).__name__}"
                                   + (f": {cause}" if cause else "")) from e
-        done.append(entry)
-    return done
+    return entries
+
+
+def _import_file(entry: str) -> None:
+    """Import the Python file `entry` as the module of its file name, unless it already is that module."""
+    path = Path(entry).expanduser().resolve()
+    if not path.is_file():
+        raise TaskModuleError(f"{TASK_MODULES_VAR}: no such file: {entry}")
+    loaded = sys.modules.get(path.stem)
+    if loaded is not None:
+        if Path(getattr(loaded, "__file__", "") or "").resolve() != path:
+            raise TaskModuleError(f"{TASK_MODULES_VAR}: {entry} would replace the module {path.stem!r} already "
+                                  f"imported from {getattr(loaded, '__file__', None) or 'built-in'}; rename the file")
+        return
+    module_spec = importlib.util.spec_from_file_location(path.stem, path)
+    module = importlib.util.module_from_spec(module_spec)
+    sys.modules[path.stem] = module
+    try:
+        module_spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[path.stem]
+        raise
 
 
 def import_task_modules_or_report() -> int | None:
