@@ -13,6 +13,7 @@ log) they were; each large test's compile seconds; and every compile over 5 s wi
 test, to see which tests compile the same program. (The arm fixture compiles in threads, so its
 compiles' keys may be mismatched or missing.) Last, the compile cache's entries that no test process
 looked up: programs only started processes compiled, by the tests running when they were written.
+With CPUPROF_JSON=path every test's row (CPU, wall, its compiles) is also written there as JSON.
 
     PYTHONPATH=tests python -m pytest tests -p cpuprof [-n 2 --dist loadfile]
 """
@@ -20,6 +21,7 @@ looked up: programs only started processes compiled, by the tests running when t
 from __future__ import annotations
 
 import collections
+import json
 import logging
 import os
 import resource
@@ -92,6 +94,9 @@ def pytest_terminal_summary(terminalreporter):
         return
     tr = terminalreporter
     total = sum(r["cpu"] for r in _ROWS)
+    if os.environ.get("CPUPROF_JSON"):
+        with open(os.environ["CPUPROF_JSON"], "w") as f:
+            json.dump(_ROWS, f)
     tr.write_sep("=", f"CPU-seconds: {total:,.0f} in {len(_ROWS)} tests (setup + call + teardown, started processes included)")
     per_file = collections.Counter()
     for r in _ROWS:

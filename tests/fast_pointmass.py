@@ -1,9 +1,9 @@
 """A pure-JAX twin of the point mass family for the tests of the trainer's own logic.
 
-The learner's, checkpoint, pipeline and fault tests (tests/test_learner.py, tests/test_checkpoint.py,
-tests/test_pipeline.py, tests/soak.py) check the trainer — one trace per run, sweeps, gates,
-bfloat16, folded biases, the tuned α3, checkpoints, resume, transfer, export, kills — not the
-physics, yet each of their programs holds the env step: on 2 CPU cores an MJX point-mass step is
+The learner's, checkpoint, pipeline, fault and multi-device tests (tests/test_learner.py,
+tests/test_checkpoint.py, tests/test_pipeline.py, tests/soak.py, tests/test_parallel.py) check the
+trainer — one trace per run, sweeps, gates, bfloat16, folded biases, the tuned α3, checkpoints,
+resume, transfer, export, kills, sharding — not the physics, yet each of their programs holds the env step: on 2 CPU cores an MJX point-mass step is
 ~11 s of a tiny chunk's ~31 s compile (the slide limits' constraint solver about half of it) and
 ~3 s of its tracing. This twin (the idea of Brax's ``fast`` env) keeps the point mass's tasks
 (left-right, and the sequence transfer task, as the family ``fast-pointmass``), goals, rewards,
@@ -12,9 +12,8 @@ step with implicit damping (v' = (v + h·gear·u/m) / (1 + h·damping/m), q' = q
 arena's edge a hard clamp where MuJoCo has soft joint limits. tests/test_envs.py checks it against
 MuJoCo's own step. Processes import it through SKILL_MJX_TASK_MODULES, as a task of one's own.
 
-The MJX point mass itself trains in the end-to-end learning test, the API, explore and plot tests
-and the multi-device and two-process runs (tests/test_parallel.py), and its whole state goes
-through a checkpoint in tests/test_checkpoint.py.
+The MJX point mass itself trains in the end-to-end learning test and the API, explore and plot tests, and its whole
+state goes through a checkpoint in tests/test_checkpoint.py.
 """
 
 from __future__ import annotations
@@ -36,10 +35,14 @@ ENV = {"SKILL_MJX_TASK_MODULES": str(Path(__file__).resolve())}  # what a starte
 
 @struct.dataclass
 class Point:
-    """The physics state: what the wrappers' non-finite guard reads (qpos, qvel)."""
+    """The physics state: what the wrappers' non-finite guard reads (qpos, qvel), and the point
+    mass's actuator activations, zero-size as in its MJX Data (no stateful actuators): the trainer's
+    state then holds a zero-size leaf, as it does with MJX (32 of them there), which sharding and
+    checkpoints must carry through."""
 
     qpos: jax.Array
     qvel: jax.Array
+    act: jax.Array
 
 
 class _Twin:
@@ -51,7 +54,7 @@ class _Twin:
         if task is None:
             task = jax.random.randint(k_task, (), 0, self.num_tasks)
         qpos = jax.random.uniform(k_pos, (2,), minval=-1.0, maxval=1.0) * self.spec.start_noise
-        data = Point(qpos, jnp.zeros((2,)))
+        data = Point(qpos, jnp.zeros((2,)), jnp.zeros((0,)))
         zero = jnp.zeros((), jnp.float32)
         return State(pipeline_state=data, obs=self._obs(data), reward=zero, done=zero, metrics={"success": zero},
                      info={"task": jnp.asarray(task, jnp.int32)})
@@ -66,7 +69,7 @@ class _Twin:
             return jnp.clip(q, -EDGE, EDGE), jnp.where(jnp.abs(q) >= EDGE, 0.0, v)
 
         q, v = jax.lax.fori_loop(0, SUBSTEPS, substep, (state.pipeline_state.qpos, state.pipeline_state.qvel))
-        data = Point(q, v)
+        data = Point(q, v, state.pipeline_state.act)
         success, info = self._success(state, q)
         return state.replace(pipeline_state=data, obs=self._obs(data), reward=self._reward(state, q, success),
                              done=jnp.zeros((), jnp.float32), metrics={"success": success}, info=info)

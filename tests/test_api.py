@@ -1,5 +1,6 @@
-"""The Python API on one tiny point-mass run (and a tiny transfer run of it), the eval report's
-statistics against hand counts, a task of one's own (docs/adding-a-task.md), TensorBoard files."""
+"""The Python API on one tiny point-mass run (the controller of a transfer run: tests/test_pipeline.py),
+the eval report's statistics against hand counts, a task of one's own (docs/adding-a-task.md),
+TensorBoard files."""
 
 from __future__ import annotations
 
@@ -33,19 +34,6 @@ def tiny_pretrain(tmp_path_factory) -> Path:
     return _RUNS["pre"]
 
 
-def tiny_transfer(tmp_path_factory) -> Path:
-    """A tiny transfer run of `tiny_pretrain` (one chunk); run_transfer writes its transfer.json."""
-    if "transfer" not in _RUNS:
-        from skill_mjx.transfer import run_transfer
-
-        pre = tiny_pretrain(tmp_path_factory)
-        cfg = tiny_config(total_env_steps=1000, z_period=10, history=0, run_dir=str(pre.parent), run_name="transfer")
-        result, _ = run_transfer(cfg, "pointmass", "ours", str(pre), verbose=False)
-        assert json.loads((result.run_dir / "transfer.json").read_text())["z_period"] == 10
-        _RUNS["transfer"] = result.run_dir
-    return _RUNS["transfer"]
-
-
 @pytest.fixture(scope="module")
 def pre(tmp_path_factory):
     return tiny_pretrain(tmp_path_factory)
@@ -61,11 +49,6 @@ def tiny_model(tmp_path_factory) -> api.SkillModel:
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
     return tiny_model(tmp_path_factory)
-
-
-@pytest.fixture(scope="module")
-def controller(tmp_path_factory):
-    return skill_mjx.load(tiny_transfer(tmp_path_factory))
 
 
 # ------------------------------------------------------------------ the API
@@ -152,29 +135,6 @@ def test_rollout_and_evaluate_follow_the_protocol(model, pre):
     assert ev["episode_success"].shape == (2, 2)
 
 
-def test_transfer_controller_choose_z(controller):
-    assert isinstance(controller, api.TransferModel) and controller.method == "ours"
-    assert controller.z_period == 10  # read off the logged env steps (config.yaml stores z_period=0)
-    assert isinstance(controller.skills, api.SkillModel)
-    x = jax.random.normal(jax.random.PRNGKey(0), (2, 3, 5)) * 0.1  # x = obs (4) + phase flag (1)
-    z = controller.choose_z(x)
-    assert z.shape == (2, 3, controller.z_dim)
-    np.testing.assert_allclose(jax.jit(controller.choose_z)(x), z, atol=1e-6)
-    np.testing.assert_array_equal(controller.choose_z(x), z)
-    np.testing.assert_allclose(controller.choose_z(x[1, 2]), z[1, 2], atol=1e-6)
-    zs = controller.choose_z(x, deterministic=False, key=jax.random.PRNGKey(3))
-    assert zs.shape == z.shape and not np.allclose(zs, z)
-    # z lies in the box the controller's action [-1, 1] is mapped onto (every task's mean ± 3 std)
-    d = controller.skills.embed(jnp.arange(2))
-    lo = jnp.min(d.mean - 3 * jnp.exp(d.log_std), 0) - 1e-5
-    hi = jnp.max(d.mean + 3 * jnp.exp(d.log_std), 0) + 1e-5
-    assert bool(jnp.all((z >= lo) & (z <= hi)))
-    r = controller.rollout(key=jax.random.PRNGKey(0), batch=2)
-    assert r.obs.shape == (2, 101, 4) and r.z.shape == (2, 100, controller.z_dim)
-    blocks = np.asarray(r.z).reshape(2, 10, 10, -1)  # z redrawn every z_period = 10 steps
-    np.testing.assert_array_equal(blocks, np.broadcast_to(blocks[:, :, :1], blocks.shape))
-
-
 # ------------------------------------------------------------------ make eval: statistics
 
 
@@ -247,7 +207,7 @@ def _doc_block(lang: str) -> str:
     return re.search(rf"```{lang}\n(.*?)```", text, re.S).group(1)
 
 
-def test_own_task_from_the_users_folder_trains(tmp_path):
+def test_own_task_from_the_users_folder_runs_and_fits_the_learner(tmp_path):
     folder = tmp_path / "my_tasks"
     folder.mkdir()
     (folder / "reach.xml").write_text(_doc_block("xml"))
@@ -268,16 +228,21 @@ def test_own_task_from_the_users_folder_trains(tmp_path):
     (folder / "escape.xml").write_text('<mujoco><include file="../outside.xml"/></mujoco>')
     with pytest.raises(UnsafeSceneError, match="points outside"):
         load_model("escape.xml", root=str(folder))
-    # a few steps of the compiled learner (`train(cfg, env=env)` and `make pretrain TASK=reach-updown
-    # TASK_MODULES=my_tasks/reach.py` run the same chunks, plus evaluation and files; the fault suite's runs
-    # train a task module of the tests' own through SKILL_MJX_TASK_MODULES, tests/soak.py)
+    # the learner's chunk on it, traced (every attribute, shape and dtype of the env it reads; `train(cfg,
+    # env=env)` and `make pretrain TASK=reach-updown TASK_MODULES=my_tasks/reach.py` run this chunk). Its
+    # physics ran above; the chunk is not compiled here (this scene's would be the suite's costliest, ~40
+    # CPU-s): the fault suite's runs train a task module of the tests' own through SKILL_MJX_TASK_MODULES
+    # for real (tests/fast_pointmass.py, tests/soak.py)
     from skill_mjx.learner import hparams_from, make_train_step
 
     cfg = tiny_config(task="reach-updown")
     learner = make_train_step(cfg, env)
-    state, m = learner.step(learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))
-    assert int(state.iteration) == cfg.chunk_iters and int(state.updates) > 0
-    assert all(np.isfinite(float(m[k])) for k in ("loss/critic", "loss/actor", "loss/inference"))
+    state = jax.eval_shape(learner.init, jax.random.PRNGKey(0), hparams_from(cfg))
+    after, m = jax.eval_shape(learner.step, state)
+    assert jax.tree.structure(after) == jax.tree.structure(state)  # a chunk maps the state to its own type
+    assert [(x.shape, x.dtype) for x in jax.tree.leaves(after)] == [(x.shape, x.dtype) for x in jax.tree.leaves(state)]
+    assert after.env_state.obs.shape == (cfg.num_envs, 4) and state.env_state.info["extras"].shape == (cfg.num_envs, 1)
+    assert all(m[k].shape == () for k in ("loss/critic", "loss/actor", "loss/inference"))
     assert m["embedding/kl"].shape == (2, 2) and m["episodes"].shape == (2,)
 
 

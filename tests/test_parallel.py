@@ -8,6 +8,10 @@ the two-process run (two `python -m skill_mjx pretrain` processes, SKILL_MJX_COO
 NUM_PROCESSES / PROCESS_ID on 127.0.0.1, each with 2 forced host devices: 4 global devices, CPU
 collectives over gloo) is compared with too: process 0's checkpoint (every shard, gathered from
 both processes) must equal it to float tolerance, and process 0 alone writes.
+
+They train the point mass's pure-JAX twin (tests/fast_pointmass.py; the processes import it through
+SKILL_MJX_TASK_MODULES): the subject is the trainer's sharding, and the twin's state holds a
+zero-size leaf as MJX's does, which the one-compile check below needs.
 """
 
 import json
@@ -21,21 +25,23 @@ import jax
 import numpy as np
 import pytest
 
+import fast_pointmass
 from skill_mjx import checkpoint, envs
 from skill_mjx.config import Config, ConfigError, from_dict, parse_overrides
 from skill_mjx.learner import hparams_from
 from skill_mjx.parallel import make_sharded_train_step, shard_config
 from skill_mjx.train import read_run_config
 
-TINY = ["task=pointmass-leftright", "num_envs=8", "batch_size=8", "seq_len=4", "history=2", "chunk_iters=12",
+TINY = [f"task={fast_pointmass.NAME}", "num_envs=8", "batch_size=8", "seq_len=4", "history=2", "chunk_iters=12",
         "learning_starts=16", "replay_capacity=800", "policy_hidden=[16,16]", "q_hidden=[16,16]",
         "inference_hidden=[16,16]", "episode_length=10"]
 RUN = ["devices=0", "total_env_steps=192", "eval_every=0", "eval_episodes=1", "eval_samples=1"]  # 2 chunks
 
 SCRIPT = textwrap.dedent("""
-    import json, sys
+    import json, os, sys
     import jax, numpy as np
     from skill_mjx import envs
+    envs.import_task_modules(os.environ["SKILL_MJX_TASK_MODULES"])  # the twin (fast_pointmass.ENV)
     from skill_mjx.config import Config, from_dict, parse_overrides
     from skill_mjx.learner import hparams_from
     from skill_mjx.parallel import make_sharded_train_step
@@ -84,6 +90,7 @@ SCRIPT = textwrap.dedent("""
         "export_devices": info["devices"], "chunks": len(res.history),
         "chunk_compiles": compiled.count("Compiling jit(step)"),
         "unsharded_leaves": sum(x.sharding.spec != PartitionSpec("shard") for x in jax.tree.leaves(s4)),
+        "zero_size_leaves": sum(x.size == 0 for x in jax.tree.leaves(s4)),
         "train_updates": m4["updates"], "evals": len(res.evals),
         "devices": len(jax.devices()),
         "placed_on": len(s4.params.q["params"]["MLP_0"]["Dense_0"]["kernel"].sharding.device_set),
@@ -102,7 +109,7 @@ SCRIPT = textwrap.dedent("""
 def one_process(tmp_path_factory):
     """SCRIPT's figures, and the folder that holds its one-device reference (reference.npz/json)."""
     out = tmp_path_factory.mktemp("one-process")
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    env = dict(os.environ, **fast_pointmass.ENV, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
     res = subprocess.run([sys.executable, "-c", SCRIPT, str(out), json.dumps(TINY), json.dumps(RUN)], capture_output=True,
                          text=True, env=env, timeout=900)
     assert res.returncode == 0, res.stderr[-3000:]
@@ -124,7 +131,7 @@ def test_four_devices_match_one_device_with_the_same_total_batch(one_process):
     assert r["train_devices"] == 4 and r["chunks"] == 2 and r["train_updates"] > 0 and r["evals"] == 1
     # one compile of the chunk for both chunks: every state leaf comes back sharded over the shard
     # axis as it went in (left to XLA, the zero-size ones came back replicated: a second compile)
-    assert r["chunk_compiles"] == 1 and r["unsharded_leaves"] == 0, r
+    assert r["chunk_compiles"] == 1 and r["unsharded_leaves"] == 0 and r["zero_size_leaves"] > 0, r
     assert r["restored_same"] and r["restored_step"] == 192  # the newest checkpoint, by its step
     # ... and exports to skills that record the 4 devices and restore the same networks on one
     assert r["export_same"] and r["export_devices"] == 4
@@ -147,7 +154,7 @@ def _free_port() -> int:
 def test_two_processes_match_one_process(tmp_path, one_process):
     _, ref = one_process
     runs, port = tmp_path / "runs", _free_port()
-    env = dict(os.environ, JAX_PLATFORMS="cpu", SKILL_MJX_COORDINATOR=f"127.0.0.1:{port}", SKILL_MJX_NUM_PROCESSES="2",
+    env = dict(os.environ, **fast_pointmass.ENV, JAX_PLATFORMS="cpu", SKILL_MJX_COORDINATOR=f"127.0.0.1:{port}", SKILL_MJX_NUM_PROCESSES="2",
                XLA_FLAGS="--xla_force_host_platform_device_count=2")
     tiny = tmp_path / "tiny.yaml"  # the whole config (not experiments/pointmass-leftright.yaml)
     tiny.write_text("".join(line.replace("=", ": ", 1) + "\n" for line in TINY))

@@ -4,6 +4,7 @@ import json
 import shutil
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import yaml
@@ -18,8 +19,8 @@ from skill_mjx.transfer import load_skills, run_transfer
 
 # The pipeline's runs train the point mass's pure-JAX twin family (tests/fast_pointmass.py: pretraining on
 # the left-right twin, transfer to the sequence twin) with the point mass's experiment files; the
-# processes started here import it through SKILL_MJX_TASK_MODULES. The MJX point mass's pipeline runs in
-# tests/test_api.py (pretrain, load, transfer) and tests/test_parallel.py (the CLI over processes).
+# processes started here import it through SKILL_MJX_TASK_MODULES. The MJX point mass's pretraining and
+# load run in tests/test_api.py; the CLI over processes trains the twin too (tests/test_parallel.py).
 FAMILY, TASK = fast_pointmass.FAMILY, fast_pointmass.NAME
 PRETRAIN = ["--task", FAMILY, "--config", "experiments/pointmass.yaml"]
 
@@ -75,11 +76,19 @@ def test_resume_refuses_to_change_the_architecture(pretrained):
     assert res.stderr.strip().splitlines() == ["error: cannot change embedding when resuming; only checkpoint_every, checkpoint_keep, time_limit_s, total_env_steps"]
 
 
-def test_transfer_keeps_frozen_policy_bit_identical(tmp_path, pretrained):
-    skills_before, pre_cfg = load_skills(pretrained)
-    before = _leaves(skills_before.policy)
-    cfg = tiny_config(total_env_steps=1000, z_period=10, history=0, run_dir=str(tmp_path), run_name="transfer")
+@pytest.fixture(scope="module")
+def transferred(tmp_path_factory, pretrained):
+    """A tiny transfer (method ours, z_period 10) of the fixture's skills to the sequence twin: its
+    result, the skills it trained with, and the checkpoint's policy read before it ran."""
+    before = _leaves(load_skills(pretrained)[0].policy)
+    cfg = tiny_config(total_env_steps=1000, z_period=10, history=0, run_dir=str(tmp_path_factory.mktemp("transfer")),
+                      run_name="transfer")
     result, skills = run_transfer(cfg, FAMILY, "ours", str(pretrained), verbose=False)
+    return result, skills, before
+
+
+def test_transfer_keeps_frozen_policy_bit_identical(pretrained, transferred):
+    result, skills, before = transferred
     assert result.history[-1]["updates"] > 0
     info = json.loads((result.run_dir / "transfer.json").read_text())  # what load/plot/eval read back
     assert info == {"family": FAMILY, "method": "ours", "ckpt": str(pretrained), "z_period": 10}
@@ -87,9 +96,38 @@ def test_transfer_keeps_frozen_policy_bit_identical(tmp_path, pretrained):
         np.testing.assert_array_equal(x, y)
     # the transfer state holds only the controller: no tensor of the frozen skills is trained
     assert result.state.params.policy["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0] == 5  # x = obs (4) + phase flag (1)
-    skills_after, _ = load_skills(pretrained)
+    skills_after, _ = load_skills(pretrained)  # nor written back
     for x, y in zip(before, _leaves(skills_after.policy)):
         np.testing.assert_array_equal(x, y)
+
+
+def test_transfer_controller_choose_z(transferred):
+    """skill_mjx.load of a transfer run: the controller's choice of z, batched and jitted, in the box
+    of the skills' embeddings, and its rollouts redraw z every z_period steps."""
+    import skill_mjx
+    from skill_mjx import api
+
+    controller = skill_mjx.load(transferred[0].run_dir)
+    assert isinstance(controller, api.TransferModel) and controller.method == "ours"
+    assert controller.z_period == 10  # read off the logged env steps (config.yaml stores z_period=0)
+    assert isinstance(controller.skills, api.SkillModel)
+    x = jax.random.normal(jax.random.PRNGKey(0), (2, 3, 5)) * 0.1  # x = obs (4) + phase flag (1)
+    z = controller.choose_z(x)
+    assert z.shape == (2, 3, controller.z_dim)
+    np.testing.assert_allclose(jax.jit(controller.choose_z)(x), z, atol=1e-6)
+    np.testing.assert_array_equal(controller.choose_z(x), z)
+    np.testing.assert_allclose(controller.choose_z(x[1, 2]), z[1, 2], atol=1e-6)
+    zs = controller.choose_z(x, deterministic=False, key=jax.random.PRNGKey(3))
+    assert zs.shape == z.shape and not np.allclose(zs, z)
+    # z lies in the box the controller's action [-1, 1] is mapped onto (every task's mean ± 3 std)
+    d = controller.skills.embed(jnp.arange(2))
+    lo = jnp.min(d.mean - 3 * jnp.exp(d.log_std), 0) - 1e-5
+    hi = jnp.max(d.mean + 3 * jnp.exp(d.log_std), 0) + 1e-5
+    assert bool(jnp.all((z >= lo) & (z <= hi)))
+    r = controller.rollout(key=jax.random.PRNGKey(0), batch=2)
+    assert r.obs.shape == (2, 101, 4) and r.z.shape == (2, 100, controller.z_dim)
+    blocks = np.asarray(r.z).reshape(2, 10, 10, -1)  # z redrawn every z_period = 10 steps
+    np.testing.assert_array_equal(blocks, np.broadcast_to(blocks[:, :, :1], blocks.shape))
 
 
 def test_transfer_cli_scratch_and_method_checks(tmp_path, pretrained):
