@@ -285,6 +285,26 @@ def test_skills_export_stands_in_for_its_run(tmp_path, pretrained):
     np.testing.assert_array_equal(ev_run["return"], ev_export["return"])
 
 
+def test_load_in_a_new_process_imports_the_task_modules(pretrained):
+    """skill_mjx.load reads SKILL_MJX_TASK_MODULES as the command lines do: a fresh Python process
+    (the twin not imported) loads the twin's run with the variable set, and without it names the
+    unknown task and the variable."""
+    import subprocess
+    import sys
+
+    from helpers import ROOT, subprocess_env
+
+    code = f"import skill_mjx; m = skill_mjx.load({str(pretrained)!r}); print(m.config.task, m.env.num_tasks)"
+    run = lambda extra: subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,  # noqa: E731
+                                       env={**{k: v for k, v in subprocess_env().items() if k != "SKILL_MJX_TASK_MODULES"},
+                                            **extra})
+    res = run(fast_pointmass.ENV)
+    assert res.returncode == 0 and res.stdout.split() == [TASK, "2"], res.stderr[-2000:]
+    res = run({})
+    assert res.returncode == 1 and f"unknown task '{TASK}'" in res.stderr
+    assert res.stderr.strip().endswith("(a task of your own: SKILL_MJX_TASK_MODULES=path/to/module.py)"), res.stderr[-2000:]
+
+
 def test_skills_export_refuses_bad_input_and_leaves_nothing(tmp_path, pretrained):
     from skill_mjx import export
     from skill_mjx.config import ConfigError

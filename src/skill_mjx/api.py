@@ -431,11 +431,15 @@ def load(run_dir, *, step: int | None = None) -> SkillModel | TransferModel:
     """Restore a run folder's trained pieces from its newest valid checkpoint (or `step`).
 
     A folder with ``transfer.json`` gives a `TransferModel` (its skills restored from
-    the pretraining run it names), any other run folder a `SkillModel`.
+    the pretraining run it names), any other run folder a `SkillModel`. The modules that
+    SKILL_MJX_TASK_MODULES names are imported first, as every command line does, so a run of
+    a task of one's own loads without importing its module by hand (`envs.TaskModuleError`
+    names an entry that is missing or fails to import).
     """
     from skill_mjx import envs
     from skill_mjx.train import read_run_config
 
+    envs.import_task_modules()
     run_dir = Path(run_dir)
     _check_run_dir(run_dir)
     cfg = read_run_config(run_dir)
