@@ -3,17 +3,18 @@
 The learner's, checkpoint, pipeline, fault and multi-device tests (tests/test_learner.py,
 tests/test_checkpoint.py, tests/test_pipeline.py, tests/soak.py, tests/test_parallel.py) check the
 trainer — one trace per run, sweeps, gates, bfloat16, folded biases, the tuned α3, checkpoints,
-resume, transfer, export, kills, sharding — not the physics, yet each of their programs holds the env step: on 2 CPU cores an MJX point-mass step is
-~11 s of a tiny chunk's ~31 s compile (the slide limits' constraint solver about half of it) and
-~3 s of its tracing. This twin (the idea of Brax's ``fast`` env) keeps the point mass's tasks
-(left-right, and the sequence transfer task, as the family ``fast-pointmass``), goals, rewards,
-observation, action and episodes, and integrates the same 2-D mass in closed form: MuJoCo's Euler
-step with implicit damping (v' = (v + h·gear·u/m) / (1 + h·damping/m), q' = q + h·v'), with the
-arena's edge a hard clamp where MuJoCo has soft joint limits. tests/test_envs.py checks it against
-MuJoCo's own step. Processes import it through SKILL_MJX_TASK_MODULES, as a task of one's own.
+resume, transfer, export, kills, sharding — not the physics, yet each of their programs holds the
+env step: on 2 CPU cores an MJX point-mass step is ~11 s of a tiny chunk's ~31 s compile (the slide
+limits' constraint solver about half of it) and ~3 s of its tracing. This twin (the idea of Brax's
+``fast`` env) keeps the point mass's tasks (left-right, and the sequence transfer task, as the
+family ``fast-pointmass``), goals, rewards, observation, action and episodes, and integrates the
+same 2-D mass in closed form: MuJoCo's Euler step with implicit damping (v' = (v + h·gear·u/m) /
+(1 + h·damping/m), q' = q + h·v'), with the arena's edge a hard clamp where MuJoCo has soft joint
+limits. tests/test_envs.py checks it against MuJoCo's own step. Processes import it through
+SKILL_MJX_TASK_MODULES, as a task of one's own.
 
-The MJX point mass itself trains in the end-to-end learning test and the API, explore and plot tests, and its whole
-state goes through a checkpoint in tests/test_checkpoint.py.
+The MJX point mass itself trains in the end-to-end learning test and the API, explore and plot
+tests, and its whole state goes through a checkpoint in tests/test_checkpoint.py.
 """
 
 from __future__ import annotations

@@ -38,10 +38,10 @@ TINY = [f"task={fast_pointmass.NAME}", "num_envs=8", "batch_size=8", "seq_len=4"
 RUN = ["devices=0", "total_env_steps=192", "eval_every=0", "eval_episodes=1", "eval_samples=1"]  # 2 chunks
 
 SCRIPT = textwrap.dedent("""
-    import json, os, sys
+    import json, sys
     import jax, numpy as np
     from skill_mjx import envs
-    envs.import_task_modules(os.environ["SKILL_MJX_TASK_MODULES"])  # the twin (fast_pointmass.ENV)
+    envs.import_task_modules()  # SKILL_MJX_TASK_MODULES: the twin (fast_pointmass.ENV)
     from skill_mjx.config import Config, from_dict, parse_overrides
     from skill_mjx.learner import hparams_from
     from skill_mjx.parallel import make_sharded_train_step
@@ -109,7 +109,8 @@ SCRIPT = textwrap.dedent("""
 def one_process(tmp_path_factory):
     """SCRIPT's figures, and the folder that holds its one-device reference (reference.npz/json)."""
     out = tmp_path_factory.mktemp("one-process")
-    env = dict(os.environ, **fast_pointmass.ENV, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    env = dict(os.environ, **fast_pointmass.ENV, XLA_FLAGS="--xla_force_host_platform_device_count=4",
+               JAX_PLATFORMS="cpu")
     res = subprocess.run([sys.executable, "-c", SCRIPT, str(out), json.dumps(TINY), json.dumps(RUN)], capture_output=True,
                          text=True, env=env, timeout=900)
     assert res.returncode == 0, res.stderr[-3000:]
@@ -154,7 +155,8 @@ def _free_port() -> int:
 def test_two_processes_match_one_process(tmp_path, one_process):
     _, ref = one_process
     runs, port = tmp_path / "runs", _free_port()
-    env = dict(os.environ, **fast_pointmass.ENV, JAX_PLATFORMS="cpu", SKILL_MJX_COORDINATOR=f"127.0.0.1:{port}", SKILL_MJX_NUM_PROCESSES="2",
+    env = dict(os.environ, **fast_pointmass.ENV, JAX_PLATFORMS="cpu", SKILL_MJX_COORDINATOR=f"127.0.0.1:{port}",
+               SKILL_MJX_NUM_PROCESSES="2",
                XLA_FLAGS="--xla_force_host_platform_device_count=2")
     tiny = tmp_path / "tiny.yaml"  # the whole config (not experiments/pointmass-leftright.yaml)
     tiny.write_text("".join(line.replace("=", ": ", 1) + "\n" for line in TINY))

@@ -2,6 +2,8 @@
 
 import json
 import shutil
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -10,7 +12,7 @@ import pytest
 import yaml
 
 import fast_pointmass
-from helpers import CHUNK, TINY, cli_here, run_module, tiny_config
+from helpers import CHUNK, ROOT, TINY, cli_here, run_module, subprocess_env, tiny_config
 from skill_mjx import checkpoint
 from skill_mjx.config import Config
 from skill_mjx.learner import hparams_from
@@ -289,20 +291,17 @@ def test_load_in_a_new_process_imports_the_task_modules(pretrained):
     """skill_mjx.load reads SKILL_MJX_TASK_MODULES as the command lines do: a fresh Python process
     (the twin not imported) loads the twin's run with the variable set, and without it names the
     unknown task and the variable."""
-    import subprocess
-    import sys
-
-    from helpers import ROOT, subprocess_env
-
     code = f"import skill_mjx; m = skill_mjx.load({str(pretrained)!r}); print(m.config.task, m.env.num_tasks)"
-    run = lambda extra: subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,  # noqa: E731
-                                       env={**{k: v for k, v in subprocess_env().items() if k != "SKILL_MJX_TASK_MODULES"},
-                                            **extra})
+    base = {k: v for k, v in subprocess_env().items() if k != "SKILL_MJX_TASK_MODULES"}
+
+    def run(extra):
+        return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, env={**base, **extra})
+
     res = run(fast_pointmass.ENV)
     assert res.returncode == 0 and res.stdout.split() == [TASK, "2"], res.stderr[-2000:]
     res = run({})
-    assert res.returncode == 1 and f"unknown task '{TASK}'" in res.stderr
-    assert res.stderr.strip().endswith("(a task of your own: SKILL_MJX_TASK_MODULES=path/to/module.py)"), res.stderr[-2000:]
+    hint = "(a task of your own: SKILL_MJX_TASK_MODULES=path/to/module.py)"
+    assert res.returncode == 1 and f"unknown task '{TASK}'" in res.stderr and res.stderr.strip().endswith(hint), res.stderr
 
 
 def test_skills_export_refuses_bad_input_and_leaves_nothing(tmp_path, pretrained):
