@@ -30,7 +30,6 @@ from skill_mjx.envs.base import State
 from skill_mjx.envs.pointmass import TASKS, PointMass, PointMassSequence
 
 NAME, SEQUENCE, FAMILY = "fast-pointmass-leftright", "fast-pointmass-sequence", "fast-pointmass"
-H, SUBSTEPS, GEAR, DAMPING, MASS, EDGE = 0.01, 5, 2.0, 2.0, 1.0, 1.0  # envs_xml/pointmass.xml
 ENV = {"SKILL_MJX_TASK_MODULES": str(Path(__file__).resolve())}  # what a started process needs to find the twin
 
 
@@ -47,7 +46,16 @@ class Point:
 
 
 class _Twin:
-    """The physics of the twin; tasks, goals, rewards and success are the point mass's own."""
+    """The physics of the twin; tasks, goals, rewards and success are the point mass's own. Its
+    constants are read off the point mass's scene (timestep, gear, damping, mass, joint range) and
+    its task (substeps)."""
+
+    def __init__(self, *args):
+        super().__init__(*args)
+        m = self.mj_model
+        self._h, self._edge = float(m.opt.timestep), float(m.jnt_range[0, 1])
+        self._gear, self._damping = float(m.actuator_gear[0, 0]), float(m.dof_damping[0])
+        self._mass = float(m.body_mass[m.jnt_bodyid[0]])
 
     def _fresh(self, key: jax.Array, task: jax.Array | None) -> State:
         """PointMass.reset without MJX: the task drawn or given, the mass near the centre, at rest."""
@@ -61,15 +69,16 @@ class _Twin:
                      info={"task": jnp.asarray(task, jnp.int32)})
 
     def step(self, state: State, action: jax.Array) -> State:
-        force = GEAR * jnp.clip(action, -1.0, 1.0)
+        h, edge, mass = self._h, self._edge, self._mass
+        force = self._gear * jnp.clip(action, -1.0, 1.0)
 
         def substep(_, qv):
             q, v = qv
-            v = (v + H * force / MASS) / (1.0 + H * DAMPING / MASS)
-            q = q + H * v
-            return jnp.clip(q, -EDGE, EDGE), jnp.where(jnp.abs(q) >= EDGE, 0.0, v)
+            v = (v + h * force / mass) / (1.0 + h * self._damping / mass)
+            q = q + h * v
+            return jnp.clip(q, -edge, edge), jnp.where(jnp.abs(q) >= edge, 0.0, v)
 
-        q, v = jax.lax.fori_loop(0, SUBSTEPS, substep, (state.pipeline_state.qpos, state.pipeline_state.qvel))
+        q, v = jax.lax.fori_loop(0, self.spec.substeps, substep, (state.pipeline_state.qpos, state.pipeline_state.qvel))
         data = Point(q, v, state.pipeline_state.act)
         success, info = self._success(state, q)
         return state.replace(pipeline_state=data, obs=self._obs(data), reward=self._reward(state, q, success),

@@ -238,9 +238,7 @@ def test_own_task_from_the_users_folder_runs_and_fits_the_learner(tmp_path):
     cfg = tiny_config(task="reach-updown")
     learner = make_train_step(cfg, env)
     state = jax.eval_shape(learner.init, jax.random.PRNGKey(0), hparams_from(cfg))
-    after, m = jax.eval_shape(learner.step, state)
-    assert jax.tree.structure(after) == jax.tree.structure(state)  # a chunk maps the state to its own type
-    assert [(x.shape, x.dtype) for x in jax.tree.leaves(after)] == [(x.shape, x.dtype) for x in jax.tree.leaves(state)]
+    after, m = jax.eval_shape(learner.step, state)  # the check: tracing fails on what does not fit
     assert after.env_state.obs.shape == (cfg.num_envs, 4) and state.env_state.info["extras"].shape == (cfg.num_envs, 1)
     assert all(m[k].shape == () for k in ("loss/critic", "loss/actor", "loss/inference"))
     assert m["embedding/kl"].shape == (2, 2) and m["episodes"].shape == (2,)

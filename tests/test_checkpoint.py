@@ -84,8 +84,8 @@ def test_round_trip_is_bit_exact_and_resumes_bit_exact(world, run):
 def test_mjx_state_round_trip_is_bit_exact(tmp_path):
     """The MJX point mass's whole state (this file's other tests train the pure-JAX twin): its
     `mjx.Data`, of every dtype and some zero-size leaves, with the rest of a fresh TrainState, saves and
-    restores bit for bit (learner.init only, no chunk compiled). After training, tests/test_parallel.py
-    restores a multi-device MJX run's whole state and tests/test_api.py a run's networks."""
+    restores bit for bit (learner.init only, no chunk compiled). After training, tests/test_api.py
+    restores an MJX run's networks."""
     from mujoco import mjx
 
     cfg = Config(**{**TINY, "task": "pointmass-leftright"})

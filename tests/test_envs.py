@@ -178,7 +178,7 @@ def test_the_tests_pure_jax_twin_follows_mujocos_own_step():
         for u in forces.astype(np.float32):
             state = step(state, jnp.asarray(u))
             data.ctrl[:] = u
-            for _ in range(fast_pointmass.SUBSTEPS):
+            for _ in range(twin.spec.substeps):
                 mujoco.mj_step(env.mj_model, data)
             check_each(state, data)
         return np.asarray(state.obs), np.concatenate([data.qpos, data.qvel])
