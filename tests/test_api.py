@@ -207,6 +207,25 @@ def _doc_block(lang: str) -> str:
     return re.search(rf"```{lang}\n(.*?)```", text, re.S).group(1)
 
 
+def test_a_task_lookup_imports_the_task_modules_variable(tmp_path, monkeypatch):
+    """envs.resolve (under make, train(Config(task=...)), skill_mjx.load) imports SKILL_MJX_TASK_MODULES
+    when it meets a name not registered: a family of one's own resolves, its module imported then and
+    only then; a broken entry is named; a name still unknown after the import says so."""
+    mod = tmp_path / "own_family_mod.py"
+    mod.write_text("from skill_mjx import envs\n"
+                   "envs.register('own-fam-pre', lambda: None)\nenvs.register('own-fam-tr', lambda: None)\n"
+                   "envs.register_family('own-fam', 'own-fam-pre', 'own-fam-tr')\n")
+    monkeypatch.setenv(envs.TASK_MODULES_VAR, str(mod))
+    assert envs.resolve("pointmass-4goal") == "pointmass-4goal" and "own_family_mod" not in sys.modules
+    assert envs.resolve("own-fam", stage="transfer") == "own-fam-tr" and "own_family_mod" in sys.modules
+    assert envs.resolve("own-fam") == "own-fam-pre"
+    with pytest.raises(envs.UnknownTaskError, match="unknown task 'own-fam-typo'.*did you mean 'own-fam"):
+        envs.resolve("own-fam-typo")
+    monkeypatch.setenv(envs.TASK_MODULES_VAR, str(tmp_path / "missing.py"))
+    with pytest.raises(envs.TaskModuleError, match="no such file: .*missing.py"):
+        envs.resolve("not-a-task")
+
+
 def test_own_task_from_the_users_folder_runs_and_fits_the_learner(tmp_path):
     folder = tmp_path / "my_tasks"
     folder.mkdir()

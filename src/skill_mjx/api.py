@@ -431,20 +431,20 @@ def load(run_dir, *, step: int | None = None) -> SkillModel | TransferModel:
     """Restore a run folder's trained pieces from its newest valid checkpoint (or `step`).
 
     A folder with ``transfer.json`` gives a `TransferModel` (its skills restored from
-    the pretraining run it names), any other run folder a `SkillModel`. The modules that
-    SKILL_MJX_TASK_MODULES names are imported first, as every command line does, so a run of
-    a task of one's own loads without importing its module by hand (`envs.TaskModuleError`
+    the pretraining run it names), any other run folder a `SkillModel`. A run of a task of
+    one's own loads without importing its module by hand when SKILL_MJX_TASK_MODULES names it:
+    looking the task up imports the variable's modules (`envs.resolve`; `envs.TaskModuleError`
     names an entry that is missing or fails to import).
     """
     from skill_mjx import envs
     from skill_mjx.train import read_run_config
 
-    envs.import_task_modules()
     run_dir = Path(run_dir)
     _check_run_dir(run_dir)
     cfg = read_run_config(run_dir)
     if not is_transfer_run(run_dir):
-        if cfg.task in {t for _, t in envs.FAMILIES.values() if t}:
+        # the lookup first: it imports SKILL_MJX_TASK_MODULES for a name not registered, families included
+        if envs.resolve(cfg.task) in {t for _, t in envs.FAMILIES.values() if t}:
             raise ConfigError(f"{run_dir} trained on the transfer task {cfg.task!r} but has no transfer.json "
                               "(family, method, ckpt); write one to load it")
         env = envs.for_config(cfg)

@@ -13,6 +13,10 @@ Tasks of one's own (docs/adding-a-task.md) reach the command lines through
 ``SKILL_MJX_TASK_MODULES``: Python files or module names (``os.pathsep``-separated)
 that each entry point imports (`import_task_modules`) before it resolves a
 task, so the module's ``register`` calls run in every process that needs them.
+``resolve`` imports them too when it meets a name not registered, so every
+lookup (``make``, ``train(Config(task=...))``, ``skill_mjx.load``) takes a task
+of one's own from the variable; the entry points' early import is for their
+one-line error before anything is written.
 """
 
 from __future__ import annotations
@@ -122,7 +126,12 @@ def import_task_modules_or_report() -> int | None:
 
 
 def resolve(name: str, stage: str = "pretrain") -> str:
-    """Map a task or family name to a registered task name, or fail naming the closest."""
+    """Map a task or family name to a registered task name, or fail naming the closest.
+
+    A name not registered while SKILL_MJX_TASK_MODULES is set: its modules are imported first (each
+    once per process; `TaskModuleError` names an entry that is missing or fails), then looked up again."""
+    if name not in FAMILIES and name not in _REGISTRY and os.environ.get(TASK_MODULES_VAR):
+        import_task_modules()
     if name in FAMILIES:
         pretrain, transfer = FAMILIES[name]
         task = pretrain if stage == "pretrain" else transfer
