@@ -1,8 +1,11 @@
 #!/usr/bin/env python
-"""Where the time of one learner update goes on the GPU: a device trace of the learner alone.
+"""Where the time of one learner update goes on the GPU: a device trace of the learner alone, or of
+a whole training iteration on a task.
 
 Builds the learner micro-benchmark's program (`bench.py` section `learner`: a 16-env null env,
-`--updates` updates per iteration, replay pre-filled), runs it under `jax.profiler.trace`, and
+`--updates` updates per iteration, replay pre-filled) or, with `--task`, the training program of
+`make bench`'s train rows on that task (`--envs` envs, `--batch`, `--updates`), runs it under
+`jax.profiler.trace`, and
 reads the trace back (`jax.profiler.ProfileData`): the kernels on the GPU's streams, their
 durations and the gaps between them. Per update it reports
 
@@ -12,10 +15,15 @@ durations and the gaps between them. Per update it reports
 * the median kernel and the median gap between consecutive kernels;
 * the kernels that take the most time, by name, each with the source op it was fused from
   (the `op_name` metadata of the compiled HLO instruction of the same name; cuBLAS / cuDNN
-  kernels have library names and no entry).
+  kernels have library names and no entry);
+* per training iteration, the kernels and busy time of each phase, by the learner's named scopes
+  in that metadata (`PHASES`: acting, the env step, the replay insert, the replay sample, the rest
+  of the updates; `other` = ops outside them, such as the chunk's loop and its metrics;
+  `unattributed` = library kernels).
 
     python bench/profile_learner.py [--batch 256] [--updates 50] [--chunks 3] [--json out.json]
                                     [--trace-dir DIR] [--set compute_dtype=bfloat16]
+    python bench/profile_learner.py --task pointmass-leftright --envs 1024 --batch 102 --updates 1
 
 `span_us_per_update` (first to last kernel of the traced chunks, per update) is the figure to
 read; `wall_us_per_update_traced` includes the profiler's own start and stop and overstates it.
@@ -69,8 +77,13 @@ def kernel_sources(hlo_text: str) -> dict[str, str]:
     for line in hlo_text.splitlines():
         m = _INST.match(line)
         if m:
-            out[re.sub(r"[.\-]", "_", m.group(1))] = _NOISE.sub("", m.group(2))
+            out[re.sub(r"[.\-]", "_", m.group(1))] = source_op(m.group(2))
     return out
+
+
+def source_op(op_name: str) -> str:
+    """An op's name stack less the loop, call and branch scopes that say nothing of its phase."""
+    return _NOISE.sub("", op_name)
 
 
 def stream_kernels(path: str) -> dict[str, list[tuple[str, float, float]]]:
@@ -89,7 +102,28 @@ def stream_kernels(path: str) -> dict[str, list[tuple[str, float, float]]]:
     return out
 
 
-def summarise(kernels: list[tuple[str, float, float]], updates: int, top: int = 15, sources: dict | None = None) -> dict:
+# the learner's named scopes (learner.py, `iteration`), finest first; a kernel's phase is the first
+# that its source op starts with
+PHASES = ("act/env", "act/insert", "act", "learn/sample", "learn")
+
+
+def phase_of(source: str | None) -> str:
+    if source is None:
+        return "unattributed"
+    return next((ph for ph in PHASES if source == ph or source.startswith(ph + "/")), "other")
+
+
+def by_phase(kernels: list[tuple[str, float, float]], iterations: int, sources: dict) -> dict:
+    """{phase: kernels and busy µs per iteration} (busy = the union of the phase's own intervals)."""
+    groups: dict[str, list] = defaultdict(list)
+    for name, s, e in kernels:
+        groups[phase_of(sources.get(name))].append((s, e))
+    return {ph: {"kernels_per_iter": len(iv) / iterations, "busy_us_per_iter": _union(iv) / 1e3 / iterations}
+            for ph, iv in sorted(groups.items(), key=lambda kv: -_union(kv[1]))}
+
+
+def summarise(kernels: list[tuple[str, float, float]], updates: int, top: int = 15, sources: dict | None = None,
+              iterations: int | None = None) -> dict:
     kernels = sorted(kernels, key=lambda k: k[1])
     durs = [e - s for _, s, e in kernels]
     gaps = [max(0.0, kernels[i + 1][1] - kernels[i][2]) for i in range(len(kernels) - 1)]
@@ -99,7 +133,12 @@ def summarise(kernels: list[tuple[str, float, float]], updates: int, top: int = 
     for (name, s, e) in kernels:
         by_name[name].append(e - s)
     heavy = sorted(by_name.items(), key=lambda kv: -sum(kv[1]))[:top]
+    out = {} if not iterations else {
+        "span_us_per_iter": span / 1e3 / iterations, "busy_us_per_iter": busy / 1e3 / iterations,
+        "phases": by_phase(kernels, iterations, sources or {}),
+    }
     return {
+        **out,
         "kernels": len(kernels),
         "kernels_per_update": len(kernels) / updates,
         "span_us_per_update": span / 1e3 / updates,
@@ -115,6 +154,8 @@ def summarise(kernels: list[tuple[str, float, float]], updates: int, top: int = 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--task", default=None, help="a task's training program instead of the learner alone")
+    p.add_argument("--envs", type=int, default=16, help="envs (with --task)")
     p.add_argument("--batch", type=int, default=256)
     p.add_argument("--updates", type=int, default=50, help="updates per iteration (the benchmark's 50)")
     p.add_argument("--chunk-iters", type=int, default=10)
@@ -130,8 +171,15 @@ def main(argv=None) -> int:
     from skill_mjx.config import from_dict, parse_overrides
     from skill_mjx.learner import hparams_from, make_train_step
 
-    env = null_env()
-    cfg = from_dict(parse_overrides(a.set), base=bench_config("null", 16, a.batch, a.updates, a.chunk_iters, learning_starts=0))
+    if a.task:
+        from skill_mjx import envs
+
+        env = envs.make(a.task)
+        base = bench_config(a.task, a.envs, a.batch, a.updates, a.chunk_iters)
+    else:
+        env = null_env()
+        base = bench_config("null", 16, a.batch, a.updates, a.chunk_iters, learning_starts=0)
+    cfg = from_dict(parse_overrides(a.set), base=base)
     learner = make_train_step(cfg, env)
     ts = learner.init(jax.random.PRNGKey(0), hparams_from(cfg))
     step = learner.step.lower(ts).compile()
@@ -141,7 +189,7 @@ def main(argv=None) -> int:
             break
     ts, m = step(ts)
     jax.block_until_ready(ts)
-    u0 = int(ts.updates)
+    u0, i0 = int(ts.updates), int(ts.iteration)
     trace_dir = a.trace_dir or tempfile.mkdtemp(prefix="skill_mjx_trace_")
     t = time.perf_counter()
     with jax.profiler.trace(trace_dir):
@@ -149,8 +197,9 @@ def main(argv=None) -> int:
             ts, m = step(ts)
         jax.block_until_ready(ts)
     wall = time.perf_counter() - t
-    updates = int(ts.updates) - u0
-    rec = {"backend": jax.default_backend(), "device": str(jax.devices()[0].device_kind), "batch": a.batch,
+    updates, iterations = int(ts.updates) - u0, int(ts.iteration) - i0
+    rec = {"backend": jax.default_backend(), "device": str(jax.devices()[0].device_kind), "task": a.task or "null",
+           "envs": cfg.num_envs, "iterations_traced": iterations, "batch": a.batch,
            "seq_len": cfg.seq_len, "updates_per_iter": a.updates, "chunk_iters": a.chunk_iters,
            "updates_traced": updates, "wall_us_per_update_traced": wall / updates * 1e6, "overrides": a.set}
     files = sorted(glob.glob(f"{trace_dir}/**/*.xplane.pb", recursive=True))
@@ -161,7 +210,7 @@ def main(argv=None) -> int:
         rec["note"] = "no device streams in the trace (CPU backend): wall time only"
     sources = kernel_sources(step.as_text()) if planes else {}
     for name, ks in planes.items():
-        rec[name] = summarise(ks, updates, sources=sources)
+        rec[name] = summarise(ks, updates, sources=sources, iterations=iterations)
     text = json.dumps(rec, indent=1)
     print(text)
     if a.json:

@@ -1,11 +1,14 @@
 """bench/hlo_stats.py reads loops and launches from compiled HLO (the profile of docs/benchmarks.md);
 bench/env_speed.py merges earlier runs' rows into one table."""
 
+import re
 import sys
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+
+from skill_mjx import envs
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 import hlo_stats  # noqa: E402
@@ -70,6 +73,37 @@ def test_trace_summary_and_kernel_sources_from_known_intervals():
     top = s["top"][0]
     assert top["name"] == "input_reduce_fusion_9" and top["count_per_update"] == 1.0
     assert top["source"] == "transpose(jvp(Policy))/reduce_sum" and s["top"][1]["source"] is None
+
+
+def test_trace_phases_follow_the_learners_named_scopes():
+    """A kernel's phase is the finest of the learner's scopes its source op starts with (library
+    kernels: unattributed; ops outside the scopes: other), and the learner's chunk carries those
+    scopes (its lowered program, traced on the pure-JAX twin: no compile)."""
+    import fast_pointmass
+
+    from skill_mjx.learner import hparams_from, make_train_step
+
+    src = {"k_env": "act/env/vmap()/Wrapped.step/add", "k_ins": "act/insert/dynamic_update_slice",
+           "k_pol": "act/Policy/Dense_0/dot_general", "k_smp": "learn/sample/gather",
+           "k_grad": "learn/transpose(jvp(Q))/dot_general", "k_loop": "add", "k_actor": "actor/x"}
+    assert {k: profile_learner.phase_of(v) for k, v in src.items()} == {
+        "k_env": "act/env", "k_ins": "act/insert", "k_pol": "act", "k_smp": "learn/sample",
+        "k_grad": "learn", "k_loop": "other", "k_actor": "other"}  # "actor/..." is not the scope "act"
+    assert profile_learner.phase_of(None) == "unattributed"
+    kernels = [("k_env", 0.0, 4_000.0), ("k_env", 2_000.0, 6_000.0), ("k_grad", 6_000.0, 7_000.0), ("gemm", 7_000.0, 8_000.0)]
+    s = profile_learner.summarise(kernels, updates=2, sources=src, iterations=2)
+    assert s["span_us_per_iter"] == 4.0 and s["busy_us_per_iter"] == 4.0
+    assert s["phases"] == {"act/env": {"kernels_per_iter": 1.0, "busy_us_per_iter": 3.0},
+                           "learn": {"kernels_per_iter": 0.5, "busy_us_per_iter": 0.5},
+                           "unattributed": {"kernels_per_iter": 0.5, "busy_us_per_iter": 0.5}}
+    from helpers import tiny_config
+
+    env = envs.make(fast_pointmass.NAME)
+    cfg = tiny_config(task=fast_pointmass.NAME, num_envs=2, batch_size=2, chunk_iters=2)
+    learner = make_train_step(cfg, env)
+    text = learner.step.lower(learner.init(jax.random.PRNGKey(0), hparams_from(cfg))).as_text(debug_info=True)
+    found = {profile_learner.phase_of(profile_learner.source_op(n)) for n in re.findall(r'loc\("([^"]+)"', text)}
+    assert set(profile_learner.PHASES) <= found, found  # the op names the compiled program's metadata carries
 
 
 def test_every_benchmark_table_row_has_its_headers_cell_count():

@@ -17,7 +17,10 @@
 # and scratch alike, since a run rounds its budget up to whole chunks) at 256 envs, 16 updates per learner step (a controller
 # decision of z_period task steps, or one task step for scratch), TR_S seconds as a safety cap. Everything else is the family's experiment files.
 # ALPHA3 (e.g. 0.01,0.0001): fig4.py's --alpha3, an α3 axis of the ours/noinference program (the
-# first value is the one taskid and the transfers use). At the end DIR's fig4-results.json and a tarball of its small logs are copied to $OUT when it is set.
+# first value is the one taskid and the transfers use). PRE_EXTRA / TR_EXTRA: more key=value settings
+# after the pretraining / transfer ones above (later wins), e.g. PRE_EXTRA="place_scale=0.3" or
+# PRE_EXTRA="lr_alpha3=0.001 target_entropy=0.4" (docs/results.md §4l names the candidates).
+# At the end DIR's fig4-results.json and a tarball of its small logs are copied to $OUT when it is set.
 set -euo pipefail
 FAMILY=${1:?family: springwall | lwall | railpush}
 DIR=${2:?output folder (kept between calls)}
@@ -29,8 +32,8 @@ TR_STEPS=${TR_STEPS:-1024000}  # whole chunks for every method: 4 x (20 x 256 x 
 TR_S=${TR_S:-150}
 ALPHA3=${ALPHA3:-}  # empty: the family file's α3 (0.01 since session 20); 0.01,0.0001 puts Table 1's 1e-4 beside it
 STOP_S=${STOP_S:-0}  # > 0: stop fig4.py (SIGINT) after this many seconds; finished stages are kept and copied
-PRE="num_envs=128 batch_size=256 seq_len=10 updates_per_iter=8 chunk_iters=50 eval_every=250000 total_env_steps=20000000 time_limit_s=$PRE_S"
-TR="num_envs=256 batch_size=256 updates_per_iter=16 chunk_iters=20 eval_every=250000 total_env_steps=$TR_STEPS time_limit_s=$TR_S"
+PRE="num_envs=128 batch_size=256 seq_len=10 updates_per_iter=8 chunk_iters=50 eval_every=250000 total_env_steps=20000000 time_limit_s=$PRE_S ${PRE_EXTRA:-}"
+TR="num_envs=256 batch_size=256 updates_per_iter=16 chunk_iters=20 eval_every=250000 total_env_steps=$TR_STEPS time_limit_s=$TR_S ${TR_EXTRA:-}"
 PYTHONUNBUFFERED=1 timeout -s INT "$STOP_S" $PY experiments/repro/fig4.py --family "$FAMILY" --out "$DIR" \
   --stages "$STAGE" --methods "$METHODS" ${ALPHA3:+--alpha3 "$ALPHA3"} --pre-set $PRE --transfer-set $TR || echo "fig4.py stopped: exit $?"
 if [ -n "${OUT:-}" ] && [ -f "$DIR/fig4-results.json" ]; then

@@ -269,7 +269,8 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
     def update(ts: TrainState, key: jax.Array, ready=True) -> tuple[TrainState, dict]:
         """One update; with ready False (warm-up under gate="mask") it changes nothing."""
         k_sample, k_loss = jax.random.split(key)
-        win = replay.sample(ts.replay, k_sample)  # leaves [B, H+N+1, ...]
+        with jax.named_scope("sample"):
+            win = replay.sample(ts.replay, k_sample)  # leaves [B, H+N+1, ...]
         (total, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(
             ts.params, ts.target_q, ts.norm, win, ts.hparams, k_loss
         )
@@ -325,7 +326,8 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
         z_left = jnp.where(need, z_period, ts.actor.z_left) - 1
         mean, log_std = nets.policy.apply(ts.params.policy, norm.normalize(s.obs), z)
         a, u, logb_a = nw.tanh_gaussian_sample(k_a, mean, log_std)
-        nxt = venv.step(s, a)
+        with jax.named_scope("env"):
+            nxt = venv.step(s, a)
         trunc, nonfinite = nxt.info["truncation"], nxt.info["nonfinite"]
         trans = Transition(
             obs=s.obs, next_obs=nxt.info["last_obs"], action=a, action_raw=u, reward=nxt.reward,
@@ -345,20 +347,25 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
             z=z, z_left=jnp.where(nxt.done > 0, 0, z_left), logb_z=logb_z,
             ep_return=jnp.where(nxt.done > 0, 0.0, ep_return),
         )
-        ts = ts.replace(env_state=nxt, actor=actor, norm=norm, replay=replay.add(ts.replay, trans))
-        return ts, metrics
+        with jax.named_scope("insert"):
+            buffer = replay.add(ts.replay, trans)
+        return ts.replace(env_state=nxt, actor=actor, norm=norm, replay=buffer), metrics
 
     template: dict = {}
 
     def iteration(ts: TrainState, _):
+        # named scopes (act, act/env, act/insert, learn, learn/sample): the compiled ops' op_name
+        # metadata, by which bench/profile_learner.py sorts a device trace's kernels into phases
         key, k_act, k_upd = jax.random.split(ts.key, 3)
-        ts, act_metrics = act(ts.replace(key=key), k_act)
+        with jax.named_scope("act"):
+            ts, act_metrics = act(ts.replace(key=key), k_act)
         ready = replay.can_sample(ts.replay) & (ts.replay.count >= min_rows)
-        if gate == "mask":
-            ts, learn_metrics = updates_block(ts, k_upd, ready)
-        else:
-            skip = lambda ts, k: (ts, jax.tree.map(jnp.zeros_like, template["learn"]))  # noqa: E731
-            ts, learn_metrics = jax.lax.cond(ready, updates_block, skip, ts, k_upd)
+        with jax.named_scope("learn"):
+            if gate == "mask":
+                ts, learn_metrics = updates_block(ts, k_upd, ready)
+            else:
+                skip = lambda ts, k: (ts, jax.tree.map(jnp.zeros_like, template["learn"]))  # noqa: E731
+                ts, learn_metrics = jax.lax.cond(ready, updates_block, skip, ts, k_upd)
         ts = ts.replace(iteration=ts.iteration + 1)
         return ts, (act_metrics, learn_metrics, ready.astype(jnp.float32))
 
