@@ -84,6 +84,25 @@ def test_fig4_picks_each_methods_points_from_the_alpha3_grid(tmp_path):
     assert len(set(ours) | set(noinf)) == 6 and fig4.points_where(summary, alpha3=0.5) == []
 
 
+def test_fig4_takes_the_grid_alphas_out_of_the_plain_settings():
+    """α2 and α3 are axes of the ours/noinference grid: given as --pre-set they become the grid's
+    values (ours' α2; noinference stays 0) and leave the plain settings, which the grid would
+    override silently; the family file's values are the default; bad input is named."""
+    import fig4
+    from skill_mjx.config import Config
+
+    fam = Config(task="springwall-pretrain", alpha2=1e-5, alpha3=0.01)
+    over = {"alpha2": "0.001", "num_envs": "128"}
+    assert fig4.grid_alphas(fam, over, "0.01,0.0001") == (0.001, [0.01, 0.0001]) and over == {"num_envs": "128"}
+    over = {"alpha3": "0.05"}
+    assert fig4.grid_alphas(fam, over, None) == (1e-5, [0.05]) and over == {}
+    assert fig4.grid_alphas(fam, {}, None) == (1e-5, [0.01])
+    for over, arg, msg in (({"alpha2": "0"}, None, "ours' α2 must be > 0"), ({"alpha3": "0.1"}, "0.2", "give α3 once"),
+                           ({}, "0.1,x", "comma-separated numbers")):
+        with pytest.raises(ValueError, match=msg):
+            fig4.grid_alphas(fam, dict(over), arg)
+
+
 def test_scripted_plan_and_orientation_error_by_hand():
     import jax.numpy as jnp
 

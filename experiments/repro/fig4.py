@@ -10,6 +10,8 @@ skills, transfer to left-then-right; minutes on a CPU).
    traced setting: one program), and with ``embedding: taskid`` x seeds (as ``<family>-taskid.yaml``).
    ``--alpha3 A,B`` adds an α3 axis to the first program (α3 is traced too): taskid pretrains with A
    and the transfers read the A points; the B points are pretrained beside them for comparison.
+   ``--pre-set alpha2=A`` sets ours' α2 (and taskid's; noinference stays 0): a grid axis, so it is
+   taken out of the plain settings, where the grid would override it (`grid_alphas`).
 2. Transfer, four vmapped transfer sweeps (`skill_mjx.transfer.run_transfer_sweep`), one per method,
    every method at the same budget (``transfer-<family>.yaml`` plus ``--transfer-set``): ours from
    the α2 > 0 points, noinference from the α2 = 0 points, taskid from the taskid points, scratch
@@ -71,6 +73,23 @@ def points_where(summary: list[dict], **values) -> list[int]:
     return [i for i, s in enumerate(summary) if all(s["point"].get(k) == v for k, v in values.items())]
 
 
+def grid_alphas(fam_cfg, pre_over: dict, alpha3_arg: str | None) -> tuple[float, list[float]]:
+    """(ours' α2, the α3 values) of the ours/noinference grid, taking `alpha2` / `alpha3` out of
+    `pre_over` (--pre-set): they are grid axes there (noinference is α2 = 0), so as plain settings
+    the grid would override them silently. Default: the family file's values."""
+    alpha2 = float(pre_over.pop("alpha2")) if "alpha2" in pre_over else fam_cfg.alpha2
+    if alpha2 <= 0:
+        raise ValueError(f"ours' α2 must be > 0 (noinference is α2 = 0), got --pre-set alpha2={alpha2}")
+    if "alpha3" in pre_over and alpha3_arg:
+        raise ValueError("give α3 once: --alpha3 or --pre-set alpha3=..., not both")
+    if "alpha3" in pre_over:
+        return alpha2, [float(pre_over.pop("alpha3"))]
+    try:
+        return alpha2, [float(a) for a in alpha3_arg.split(",")] if alpha3_arg else [fam_cfg.alpha3]
+    except ValueError:
+        raise ValueError(f"--alpha3 takes comma-separated numbers, got {alpha3_arg!r}") from None
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--family", required=True, choices=("pointmass", "springwall", "lwall", "railpush"))
@@ -102,15 +121,10 @@ def main(argv=None) -> None:
         jax.config.update("jax_compilation_cache_dir", str(runs / "xla-cache") if args.cache is None else args.cache or None)
     pre_over, tr_over = parse_overrides(args.pre_set), parse_overrides(args.transfer_set)
     fam_cfg = from_dict(read_file(HERE / f"{fam}.yaml"))
-    alpha2 = fam_cfg.alpha2
     try:
-        alpha3s = [float(a) for a in args.alpha3.split(",")] if args.alpha3 else [fam_cfg.alpha3]
-    except ValueError:
-        p.error(f"--alpha3 takes comma-separated numbers, got {args.alpha3!r}")
-    if "alpha3" in pre_over and args.alpha3:
-        p.error("give α3 once: --alpha3 or --pre-set alpha3=..., not both")
-    if "alpha3" in pre_over:
-        alpha3s = [float(pre_over.pop("alpha3"))]
+        alpha2, alpha3s = grid_alphas(fam_cfg, pre_over, args.alpha3)
+    except ValueError as e:
+        p.error(str(e))
     logs, skills = out / f"{fam}-logs", out / "skills"
     path = out / "fig4-results.json"
     results = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "family": fam, "seeds": seeds,
@@ -145,7 +159,7 @@ def main(argv=None) -> None:
     pre = {}
     for stage, name, grid, settings in (("pretrain-ours", f"{fam}-pre", {"alpha2": [alpha2, 0.0], "alpha3": alpha3s, "seed": seeds}, {}),
                                         ("pretrain-taskid", f"{fam}-pre-taskid", {"alpha3": alpha3s[:1], "seed": seeds},
-                                         {"embedding": "taskid"})):
+                                         {"embedding": "taskid", "alpha2": alpha2})):
         if kept := finished(name):
             pre[name] = kept
             print(f"{name}: kept from {kept}", flush=True)
