@@ -7,8 +7,8 @@ updates per iteration and chunk length as a `train` row at that replay ratio), r
 (the bench's warm-up chunk plus ~44 more cover its 5-s window on an H100 at 1,024 envs, RR 1) and
 prints, after every chunk, the fraction of envs with a coordinate at a slide limit (|q| >= 0.99 of the
 range 1), with both at once (the ablation's "corner"), and with |x| > 0.45. It tells whether the
-Newton solve at the arena's edges (the `ablation` rows' corner actions: 2.5x dearer, docs/performance.md
-§3g) can be what the training rows pay beyond the random-action env rate. Runs on the CPU in ~2 min.
+Newton solve at the arena's edges (the `ablation` rows' corner actions: the env 1.5x dearer than with
+random actions, docs/performance.md §3g) can be what the training rows pay beyond the random-action env rate. Runs on the CPU in ~2 min.
 """
 
 from __future__ import annotations
