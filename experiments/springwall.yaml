@@ -11,7 +11,7 @@ seq_len: 10
 replay_capacity: 100000
 gamma: 0.99
 alpha1: 1.0e-4
-alpha2: 1.0e-5
+alpha2: 1.0e-5  # Table 1; beside α3 = 0.01 its term is ≥ 400x below the entropy term on springwall, ours ≈ noinference (docs/results.md §4l): alpha2=0.001 keeps Table 1's α2/α3
 alpha3: 0.01  # Table 1: 1e-4, at which π's std collapsed on springwall (docs/results.md §4b–c; README "Arm α3")
 lr_policy: 1.0e-4
 lr_q: 1.0e-4
