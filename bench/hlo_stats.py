@@ -87,13 +87,30 @@ def _label(op: str, rest: str) -> str:
     return op
 
 
-def launches(comps, name: str, loops: list, ops: dict, depth: int = 0, weight: float = 1.0) -> float:
+_OP_NAME = re.compile(r'op_name="([^"]+)"')
+
+
+def phase(rest: str) -> str:
+    """The learner phase of an instruction (its op_name metadata; `profile_learner.PHASES`)."""
+    from profile_learner import phase_of, source_op
+
+    m = _OP_NAME.search(rest)
+    return phase_of(source_op(m.group(1)) if m else None).replace("unattributed", "no metadata")
+
+
+def launches(comps, name: str, loops: list, ops: dict, depth: int = 0, weight: float = 1.0,
+             phases: dict | None = None) -> float:
     """Launches of one execution of computation `name`, loops expanded (unknown trips count once);
-    `ops` accumulates them by kind (`_label`), weighted by trip counts (`weight` executions)."""
+    `ops` accumulates them by kind (`_label`), `phases` (if given) by the learner phase of each
+    launching instruction (`phase`), weighted by trip counts (`weight` executions)."""
     total = 0.0
+    rest = ""
 
     def count(label, w=weight):
         ops[label] = ops.get(label, 0.0) + w
+        if phases is not None:
+            ph = phase(rest)
+            phases[ph] = phases.get(ph, 0.0) + w
 
     for op, rest in comps.get(name, []):
         if op in BOOKKEEPING:
@@ -105,25 +122,28 @@ def launches(comps, name: str, loops: list, ops: dict, depth: int = 0, weight: f
             body, cond = _called(rest, "body")[0], _called(rest, "condition")[0]
             n = _trip(rest)
             inner = weight * (n or 1)
-            per = (launches(comps, body, loops, ops, depth + 1, inner)
-                   + launches(comps, cond, loops, ops, depth + 1, inner) + 1)  # +1: the read-back
+            per = (launches(comps, body, loops, ops, depth + 1, inner, phases)
+                   + launches(comps, cond, loops, ops, depth + 1, inner, phases) + 1)  # +1: the read-back
             count("while read-back", inner)
             loops.append({"depth": depth, "trip_count": n, "launches_per_trip": per})
             total += per * (n or 1)
         elif op == "conditional":
             branches = _called(rest, "branch_computations") or _called(rest, "true_computation") + _called(rest, "false_computation")
-            walked = []  # (launches, kinds) of each branch; the dearest one is counted
+            walked = []  # (launches, kinds, phases) of each branch; the dearest one is counted
             for b in branches:
                 kinds: dict = {}
-                walked.append((launches(comps, b, loops, kinds, depth + 1, weight), kinds))
-            cost, kinds = max(walked, key=lambda w: w[0], default=(0.0, {}))
+                by_phase: dict | None = None if phases is None else {}
+                walked.append((launches(comps, b, loops, kinds, depth + 1, weight, by_phase), kinds, by_phase))
+            cost, kinds, by_phase = max(walked, key=lambda w: w[0], default=(0.0, {}, {}))
             total += 1 + cost
             count("conditional")
             for k, v in kinds.items():
-                count(k, v)
+                ops[k] = ops.get(k, 0.0) + v
+            for k, v in (by_phase or {}).items():
+                phases[k] = phases.get(k, 0.0) + v
             loops.append({"depth": depth, "conditional": len(branches), "launches": cost})
         elif op == "call":
-            total += sum(launches(comps, c, loops, ops, depth, weight) for c in _called(rest, "to_apply"))
+            total += sum(launches(comps, c, loops, ops, depth, weight, phases) for c in _called(rest, "to_apply"))
         else:
             total += 1
             count(_label(op, rest))
@@ -134,7 +154,8 @@ def chunk_stats(text: str) -> dict:
     entry, comps = parse(text)
     loops: list = []
     ops: dict = {}
-    total = launches(comps, entry, loops, ops)
+    phases: dict = {}
+    total = launches(comps, entry, loops, ops, phases=phases)
     outer = [lp for lp in loops if lp.get("depth") == 0 and "trip_count" in lp]
     main = max(outer, key=lambda lp: (lp["trip_count"] or 0) * lp["launches_per_trip"]) if outer else None
     inner = [lp for lp in loops if lp.get("depth", 0) >= 1]
@@ -147,6 +168,8 @@ def chunk_stats(text: str) -> dict:
         # launches of one execution of each conditional's dearest branch (the learner's update block)
         "conditional_launches": [round(lp["launches"]) for lp in loops if "conditional" in lp],
         "launches_by_kind_per_chunk": dict(sorted(((k, round(v)) for k, v in ops.items()), key=lambda kv: -kv[1])),
+        # by the learner's named scopes (act, act/env, act/insert, learn, learn/sample; other)
+        "launches_by_phase_per_chunk": dict(sorted(((k, round(v)) for k, v in phases.items()), key=lambda kv: -kv[1])),
         "inner_loops": sorted(((lp.get("trip_count"), round(lp.get("launches_per_trip", 0))) for lp in inner if "trip_count" in lp),
                               key=lambda x: -(x[0] or 1) * x[1]),
     }

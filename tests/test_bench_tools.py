@@ -43,6 +43,25 @@ def test_loop_found_with_its_trip_count_and_launches_expanded():
     assert by_kind["while read-back"] == 7
 
 
+def test_launches_by_phase_follow_the_named_scopes():
+    """hlo_stats splits the same launches by the learner phase of each launching instruction's
+    op_name (named scopes), loops expanded: the scoped dot runs 7 times in the learn phase."""
+    def chunk(x, y):  # named as the learner's program, whose jit(chunk)/ scope every op shares
+        def body(i, c):
+            with jax.named_scope("learn"):
+                c = jnp.sin(c @ y)
+            with jax.named_scope("act"):
+                return c * 2.0 + i
+
+        return jax.lax.fori_loop(0, 7, body, x)
+
+    x = jnp.ones((8, 8))
+    stats = hlo_stats.chunk_stats(_text(chunk, x, x))
+    phases = stats["launches_by_phase_per_chunk"]
+    assert abs(sum(phases.values()) - stats["launches_per_chunk"]) <= len(phases)  # every launch has a phase
+    assert phases["learn"] >= 7 and set(phases) <= {"learn", "act", "other", "no metadata"}
+
+
 def test_threefry_loops_are_not_counted_as_loops():
     """The CPU backend lowers threefry as a 5-trip loop; a GPU fuses it, so it counts as one launch."""
     def g(key):
