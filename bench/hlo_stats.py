@@ -29,6 +29,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
+sys.path.insert(0, str(ROOT / "bench"))
+from profile_learner import phase_of, source_op  # noqa: E402  (the learner's phases, by its named scopes)
 
 BOOKKEEPING = {"parameter", "tuple", "get-tuple-element", "bitcast", "constant", "after-all", "partition-id",
                "replica-id", "opt-barrier", "add-dependency"}
@@ -92,10 +94,8 @@ _OP_NAME = re.compile(r'op_name="([^"]+)"')
 
 def phase(rest: str) -> str:
     """The learner phase of an instruction (its op_name metadata; `profile_learner.PHASES`)."""
-    from profile_learner import phase_of, source_op
-
     m = _OP_NAME.search(rest)
-    return phase_of(source_op(m.group(1)) if m else None).replace("unattributed", "no metadata")
+    return phase_of(source_op(m.group(1))) if m else "no metadata"
 
 
 def launches(comps, name: str, loops: list, ops: dict, depth: int = 0, weight: float = 1.0,
@@ -197,7 +197,6 @@ def main(argv=None):
     cfg = Config(task="pointmass-leftright" if a.task == "null" else a.task, num_envs=a.envs, batch_size=a.batch, updates_per_iter=a.updates, chunk_iters=a.chunk_iters,
                  replay_capacity=a.envs * 64)
     if a.task == "null":
-        sys.path.insert(0, str(ROOT / "bench"))
         from bench import null_env
 
         env = null_env()

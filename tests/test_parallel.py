@@ -40,8 +40,7 @@ RUN = ["devices=0", "total_env_steps=192", "eval_every=0", "eval_episodes=1", "e
 SCRIPT = textwrap.dedent("""
     import json, sys
     import jax, numpy as np
-    from skill_mjx import envs
-    envs.import_task_modules()  # SKILL_MJX_TASK_MODULES: the twin (fast_pointmass.ENV)
+    from skill_mjx import envs  # the twin's task resolves through SKILL_MJX_TASK_MODULES (fast_pointmass.ENV)
     from skill_mjx.config import Config, from_dict, parse_overrides
     from skill_mjx.learner import hparams_from
     from skill_mjx.parallel import make_sharded_train_step

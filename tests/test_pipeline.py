@@ -198,6 +198,10 @@ def test_sweep_grid_override_replaces_and_adds_axes(tmp_path):
         load_sweep(sweep, {"num_envs": [4]})
     with pytest.raises(ConfigError, match="alpha1 must be >= 0"):
         load_sweep(sweep, {"alpha1": [-1.0]})
+    from skill_mjx.sweep import run_sweep  # a plain setting of a grid axis is refused, not silently overridden
+
+    with pytest.raises(ConfigError, match="alpha2: an axis of this sweep's grid"):
+        run_sweep(sweep, write=False, overrides={"alpha2": "0.5", "num_envs": "4"})
 
 
 def test_ctrl_c_outside_the_training_loop_is_one_line(monkeypatch, capsys, tmp_path):

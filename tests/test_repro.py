@@ -86,8 +86,8 @@ def test_fig4_picks_each_methods_points_from_the_alpha3_grid(tmp_path):
 
 def test_fig4_takes_the_grid_alphas_out_of_the_plain_settings():
     """α2 and α3 are axes of the ours/noinference grid: given as --pre-set they become the grid's
-    values (ours' α2; noinference stays 0) and leave the plain settings, which the grid would
-    override silently; the family file's values are the default; bad input is named."""
+    values (ours' α2; noinference stays 0) and leave the plain settings (run_sweep refuses a plain
+    setting of an axis); the family file's values are the default; bad input is named."""
     import fig4
     from skill_mjx.config import Config
 

@@ -11,7 +11,7 @@ skills, transfer to left-then-right; minutes on a CPU).
    ``--alpha3 A,B`` adds an α3 axis to the first program (α3 is traced too): taskid pretrains with A
    and the transfers read the A points; the B points are pretrained beside them for comparison.
    ``--pre-set alpha2=A`` sets ours' α2 (and taskid's; noinference stays 0): a grid axis, so it is
-   taken out of the plain settings, where the grid would override it (`grid_alphas`).
+   taken out of the plain settings, which `run_sweep` refuses for an axis (`grid_alphas`).
 2. Transfer, four vmapped transfer sweeps (`skill_mjx.transfer.run_transfer_sweep`), one per method,
    every method at the same budget (``transfer-<family>.yaml`` plus ``--transfer-set``): ours from
    the α2 > 0 points, noinference from the α2 = 0 points, taskid from the taskid points, scratch
@@ -75,8 +75,8 @@ def points_where(summary: list[dict], **values) -> list[int]:
 
 def grid_alphas(fam_cfg, pre_over: dict, alpha3_arg: str | None) -> tuple[float, list[float]]:
     """(ours' α2, the α3 values) of the ours/noinference grid, taking `alpha2` / `alpha3` out of
-    `pre_over` (--pre-set): they are grid axes there (noinference is α2 = 0), so as plain settings
-    the grid would override them silently. Default: the family file's values."""
+    `pre_over` (--pre-set): they are grid axes there (noinference is α2 = 0), which `run_sweep`
+    refuses as plain settings. Default: the family file's values."""
     alpha2 = float(pre_over.pop("alpha2")) if "alpha2" in pre_over else fam_cfg.alpha2
     if alpha2 <= 0:
         raise ValueError(f"ours' α2 must be > 0 (noinference is α2 = 0), got --pre-set alpha2={alpha2}")

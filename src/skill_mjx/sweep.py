@@ -73,6 +73,9 @@ def run_sweep(path: str | Path, write: bool = True, verbose: bool = True, run_di
     """Train every grid point of the sweep file `path`; `run_dir` overrides the file's output root,
     `overrides` (key -> value) any other base setting, `grid` (key -> list) axes of the grid."""
     base, points = load_sweep(path, grid)
+    if clash := sorted(set(overrides or {}) & set(points[0])):  # the grid would override them silently
+        raise ConfigError(f"{', '.join(clash)}: an axis of this sweep's grid, so a plain setting of it would be "
+                          "ignored; give it as a grid axis")
     if run_dir is not None:
         base = base.replace(run_dir=str(run_dir))
     if overrides:
