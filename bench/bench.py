@@ -25,6 +25,11 @@ number); the short table is printed last. Sections:
              all-ones actions that hold the mass against both slide limits).
 * solve   -- wall time, compile included, until pointmass-4goal reaches eval
              success >= 0.9, ours vs Brax SAC.
+* xla     -- (not in the default sections) raw and RR-1 training rates of the point mass at the
+             first env count under XLA's GPU command-buffer (CUDA graph) settings, one job
+             (process) per setting since XLA_FLAGS is read at start-up: off, XLA's default,
+             and the default plus WHILE and CONDITIONAL (loops and branches run on the device,
+             with no host read-back of the loop condition each trip). XLA_VARIANTS.
 
 Every measurement job runs in its own subprocess (a crash, an out-of-memory
 or a timeout loses only that job; peak memory is per job) under one overall
@@ -54,6 +59,7 @@ import sys
 import tempfile
 import time
 import traceback
+from collections import defaultdict
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -427,6 +433,30 @@ def measure_ours(job: dict, out: Out, deadline: float) -> None:
         measure_train(job, out, deadline)
 
 
+# --------------------------------------------------------------------------- xla flags
+# (variant, XLA_FLAGS it adds): XLA's GPU command buffers (CUDA graphs) off, as XLA sets them, and with
+# while loops and conditionals inside the graphs (CUDA conditional nodes) too
+XLA_VARIANTS = (("command-buffers-off", "--xla_gpu_enable_command_buffer="),
+                ("default", ""),
+                ("while+conditional", "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"))
+
+
+class _Tagged:
+    """An `Out` whose records become kind "xla" rows of one variant (`of`: what was measured)."""
+
+    def __init__(self, out, job: dict):
+        self.out, self.tag = out, {"kind": "xla", "what": "xla_flags", "variant": job["variant"], "xla_flags": job["xla_flags"]}
+
+    def emit(self, rec: dict) -> None:
+        self.out.emit({**rec, "of": rec.get("kind"), **self.tag})
+
+
+def measure_xla(job: dict, out: Out, deadline: float) -> None:
+    """Raw env, then training at each RR, of one task and env count, in a process started with the
+    job's XLA_FLAGS (`run_job` sets them)."""
+    measure_ours(job, _Tagged(out, job), deadline)
+
+
 # --------------------------------------------------------------------------- ablation
 def measure_ablation(job: dict, out: Out, deadline: float) -> None:
     """Side by side in one process, on one task and env count, the choices made for speed:
@@ -768,6 +798,7 @@ WORKERS = {
     "brax": measure_brax,
     "learner": measure_learner,
     "ablation": measure_ablation,
+    "xla": measure_xla,
     "solve-ours": measure_solve_ours,
     "solve-brax": measure_solve_brax,
 }
@@ -795,7 +826,8 @@ def parse_args(argv):
     p.add_argument("--quick", action="store_true", help="tiny sizes for a CPU smoke run")
     p.add_argument("--sizes", help="env counts, e.g. 1024,4096,16384 (quick: 8,16)")
     p.add_argument("--families", default="pointmass,railpush")
-    p.add_argument("--sections", default="learner,ablation,train,raw,brax,solve")
+    p.add_argument("--sections", default="learner,ablation,train,raw,brax,solve",
+                   help="what to measure (default: all but xla, the XLA command-buffer settings)")
     p.add_argument("--rr", default="1,32", help="replay ratios of our training runs")
     p.add_argument("--brax-rr", default="32", help="replay ratios of the Brax runs (peer comparison: 32)")
     p.add_argument("--no-brax", action="store_true")
@@ -831,7 +863,9 @@ def plan(args, existing_done: set[str], tasks_known: list[str] | None) -> tuple[
         else:
             jobs.append(job)
 
-    if "ablation" in sections:
+    if "ablation" in sections and "pointmass" not in families:
+        notes.append({"job": "ablation", "note": "not run: it is the point mass's, and --families leaves the point mass out"})
+    elif "ablation" in sections:
         add({"id": f"ablation:{FAMILY_TASK['pointmass']}:{sizes[0]}", "type": "ablation", "task": FAMILY_TASK["pointmass"],
              "envs": sizes[0], "rrs": rrs, "chunk_iters": C, "measure_s": measure_s, "est_s": 60 if quick else 240})
     if "learner" in sections:
@@ -867,6 +901,13 @@ def plan(args, existing_done: set[str], tasks_known: list[str] | None) -> tuple[
             add({"id": "solve-brax", "type": "solve-brax", "solve": s, "est_s": s["time_cap_s"]})
     for fam in families[1:]:
         family_jobs(fam)
+    if "xla" in sections:
+        if args.inline:
+            notes.append({"job": "xla", "note": "not run: --inline (XLA_FLAGS take effect only in a fresh process)"})
+        for variant, flags in XLA_VARIANTS if not args.inline else ():
+            add({"id": f"xla:{FAMILY_TASK['pointmass']}:{sizes[0]}:{variant}", "type": "xla", "task": FAMILY_TASK["pointmass"],
+                 "envs": sizes[0], "variant": variant, "xla_flags": flags, "sections": ["raw", "train"], "rrs": [1],
+                 "chunk_iters": C, "measure_s": measure_s, "est_s": 40 if quick else 90})
     return jobs, notes
 
 
@@ -887,6 +928,8 @@ def run_job(job: dict, timeout_s: float, log_path: Path, inline: bool) -> list[d
             log.flush()
             env = dict(os.environ)
             env.pop("JAX_COMPILATION_CACHE_DIR", None)  # compile times are measured: no persistent cache
+            if job.get("xla_flags"):  # after the caller's own flags: a later flag wins
+                env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {job['xla_flags']}".strip()
             proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=str(ROOT), env=env)
             try:
                 rc = proc.wait(timeout=timeout_s)
@@ -1112,6 +1155,9 @@ def _brief(r):
     if k == "ablation":
         v = r.get("env_steps_per_s") or r.get("wrapped_env_steps_per_s")
         return f"ablation {r['what']}={r['variant']}" + (f" RR {r['rr']:.3g}" if r.get("rr") else "") + f": {_si(v)} env steps/s"
+    if k == "xla":
+        v = r.get("env_steps_per_s") or r.get("wrapped_env_steps_per_s")
+        return f"xla {r['variant']} {r.get('of')}" + (f" RR {r['rr']:.3g}" if r.get("rr") else "") + f": {_si(v)} env steps/s"
     if k == "solve":
         return f"solve {r['method']}: solved={r.get('solved')} in {_s(r.get('wall_s'))} s"
     if k == "device":
@@ -1260,6 +1306,33 @@ def render_markdown(data: dict) -> str:
         L.append("gate: how the learner skips updates until the replay is ready — `lax.cond` (a branch in the compiled "
                  "loop, the default) or the mask (updates always computed, kept only when ready). solver: the point-mass "
                  "scene's Newton caps against MuJoCo's defaults.")
+        L.append("")
+
+    # XLA's command buffers, one process per setting
+    xl = [r for r in data["records"] if r.get("kind") == "xla"]
+    if xl:
+        ncols = _table_head(L, "XLA command buffers (one process per setting)", [
+            "setting", "XLA_FLAGS", "task", "envs", "raw (wrapped) env steps/s", "train RR 1 env steps/s", "train / raw",
+            "updates/s", "compile s"])
+        order = [v for v, _ in XLA_VARIANTS]
+        by = defaultdict(dict)
+        for r in xl:
+            by[(r["variant"], r["task"], r["envs"])][r.get("of") or "error"] = r
+        for (variant, task, E), rs in sorted(by.items(), key=lambda kv: (kv[0][1], kv[0][2], order.index(kv[0][0]) if kv[0][0] in order else 99)):
+            raw, tr = rs.get("raw", {}), rs.get("train", {})
+            flags = f"`{raw.get('xla_flags') or tr.get('xla_flags')}`" if (raw.get("xla_flags") or tr.get("xla_flags")) else "—"
+            bad = next((x for x in rs.values() if x.get("error") or x.get("skipped")), None)
+            if bad and not tr.get("env_steps_per_s"):
+                L.append(_error_row([variant, flags, task, E, ""], bad.get("error") or bad.get("skipped"), ncols))
+                continue
+            w, t = raw.get("wrapped_env_steps_per_s"), tr.get("env_steps_per_s")
+            L.append(f"| {variant} | {flags} | {task} | {E} | {_si(w)} | {_si(t)} | {f'{t / w:.2f}' if w and t else '—'} | "
+                     f"{_si(tr.get('updates_per_s'))} | {_s(tr.get('compile_s'))} |")
+        L.append("")
+        L.append("`python bench/bench.py --sections xla`: each setting in its own process (XLA reads XLA_FLAGS once); the "
+                 "learner and its config are the train rows' (RR 1). Command buffers record a run of kernels as one CUDA "
+                 "graph; XLA ends a graph at a while loop or conditional unless WHILE / CONDITIONAL are enabled, and "
+                 "reads a loop's condition back to the host every trip.")
         L.append("")
 
     # time to solve

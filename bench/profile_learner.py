@@ -65,7 +65,8 @@ def _union(intervals: list[tuple[float, float]]) -> float:
 
 
 _INST = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=.*?metadata=\{[^}]*?op_name=\"([^\"]+)\"")
-_NOISE = re.compile(r"jit\(chunk\)/|while/body/|closed_call/|cond/branch_\d+_fun/")
+# (jax 0.11's compiled GPU programs name inlined calls `eval_jaxpr/`: "eval_jaxpr/act/env/vmap()/...")
+_NOISE = re.compile(r"jit\(chunk\)/|while/body/|closed_call/|eval_jaxpr/|cond/branch_\d+_fun/")
 
 
 def kernel_sources(hlo_text: str) -> dict[str, str]:

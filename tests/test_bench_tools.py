@@ -109,6 +109,11 @@ def test_trace_phases_follow_the_learners_named_scopes():
         "k_env": "act/env", "k_ins": "act/insert", "k_pol": "act", "k_smp": "learn/sample",
         "k_grad": "learn", "k_loop": "other", "k_actor": "other"}  # "actor/..." is not the scope "act"
     assert profile_learner.phase_of(None) == "unattributed"
+    gpu = {  # op names of session 33's H200 trace (jax 0.11.2): inlined calls named eval_jaxpr
+        "eval_jaxpr/act/env/vmap()/eval_jaxpr/jit(step)/step/forward/solve/while": "act/env",
+        "eval_jaxpr/act/reduce_sum": "act",
+        "eval_jaxpr/learn/transpose(jvp(Policy))/MLP_0/Dense_0/reduce_sum": "learn"}
+    assert {k: profile_learner.phase_of(profile_learner.source_op(k)) for k in gpu} == gpu
     kernels = [("k_env", 0.0, 4_000.0), ("k_env", 2_000.0, 6_000.0), ("k_grad", 6_000.0, 7_000.0), ("gemm", 7_000.0, 8_000.0)]
     s = profile_learner.summarise(kernels, updates=2, sources=src, iterations=2)
     assert s["span_us_per_iter"] == 4.0 and s["busy_us_per_iter"] == 4.0
@@ -139,6 +144,12 @@ def test_every_benchmark_table_row_has_its_headers_cell_count():
         dict(kind="learner", batch=512, seq_len=10, skipped="no time left", compute_dtype="bfloat16"),
         dict(kind="ablation", what="gate", variant="mask", task="pointmass-4goal", envs=4, error="bad"),
         dict(kind="solve", method="ours", envs=16, error="diverged"),
+        dict(kind="xla", of="raw", what="xla_flags", variant="default", xla_flags="", task="pointmass-leftright", envs=64,
+             wrapped_env_steps_per_s=1e6),
+        dict(kind="xla", of="train", what="xla_flags", variant="default", xla_flags="", task="pointmass-leftright", envs=64,
+             rr_target=1, rr=1.0, batch=6, env_steps_per_s=4e5, updates_per_s=400.0, compile_s=9.0),
+        dict(kind="xla", of="raw", what="xla_flags", variant="while+conditional", task="pointmass-leftright", envs=64,
+             xla_flags="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL", error="INTERNAL: graph"),
     ]
     tables, rows = {}, []
     for line in bench.render_markdown(data).splitlines() + [""]:
@@ -148,9 +159,48 @@ def test_every_benchmark_table_row_has_its_headers_cell_count():
             tables[rows[0]] = rows
             rows = []
     cells = lambda row: row.count("|") - 1  # noqa: E731  (no cell of these tables holds a '|')
-    assert len(tables) == 5  # training speed, Brax details, learner, ablations, time to solve
+    assert len(tables) == 6  # training speed, Brax details, learner, ablations, XLA settings, time to solve
     for header, body in tables.items():
         assert set(body[1].strip("|").split("|")) == {"---"}, header
         assert [cells(r) for r in body] == [cells(header)] * len(body), header
     assert any("| out of memory |" in r for t in tables.values() for r in t)
     assert any("| error: diverged |" in r for t in tables.values() for r in t)
+    xla = next(t for h, t in tables.items() if "XLA_FLAGS" in h)
+    assert any("| default | — | pointmass-leftright | 64 | 1 M | 400 k | 0.40 |" in r for r in xla), xla
+    assert any(r.startswith("| while+conditional |") and "INTERNAL: graph" in r for r in xla), xla
+
+
+def test_bench_plan_follows_families_sections_and_inline(monkeypatch):
+    """The point-mass ablation runs only with the point mass among --families (session 33 ran it for a
+    railpush-only call); --sections xla plans one job per XLA setting, whose flags run_job puts into
+    the worker's XLA_FLAGS after the caller's; --inline cannot set them, so plans none and says so."""
+    import subprocess
+
+    import bench
+
+    ids = lambda argv: [j["id"] for j in bench.plan(bench.parse_args(argv), set(), None)[0]]  # noqa: E731
+    assert not any(i.startswith("ablation") for i in ids(["--families", "railpush", "--sizes", "16384"]))
+    jobs, notes = bench.plan(bench.parse_args(["--families", "railpush", "--sections", "ablation,train", "--sizes", "1024"]), set(), None)
+    assert [j["id"] for j in jobs] == ["ours:railpush-pretrain:1024:train:rr=1,32"]
+    assert any(n["job"] == "ablation" for n in notes)
+    assert ids(["--sections", "ablation", "--sizes", "512"]) == ["ablation:pointmass-leftright:512"]
+    jobs, _ = bench.plan(bench.parse_args(["--sections", "xla", "--sizes", "256"]), set(), None)
+    assert [(j["variant"], j["envs"], j["rrs"]) for j in jobs] == [(v, 256, [1]) for v, _ in bench.XLA_VARIANTS]
+    assert "xla" not in bench.parse_args([]).sections  # opt-in: not part of `make bench`
+    jobs, notes = bench.plan(bench.parse_args(["--sections", "xla", "--inline"]), set(), None)
+    assert jobs == [] and any(n["job"] == "xla" for n in notes)
+
+    seen = {}
+
+    class FakeProc:
+        def __init__(self, cmd, env, **kw):
+            seen["env"] = env
+
+        def wait(self, timeout=None):
+            return 0
+
+    monkeypatch.setattr(subprocess, "Popen", FakeProc)
+    monkeypatch.setenv("XLA_FLAGS", "--xla_dump_to=/tmp/d")
+    job = bench.plan(bench.parse_args(["--sections", "xla"]), set(), None)[0][2]  # while+conditional
+    bench.run_job(job, 10.0, Path("/tmp/skill_mjx_test_bench.log"), inline=False)
+    assert seen["env"]["XLA_FLAGS"] == "--xla_dump_to=/tmp/d --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"

@@ -164,3 +164,23 @@ def test_pushgoal_table_before_and_after_the_fix(capsys):
     assert box_edge < 0.1 and box_near <= box_edge and box_solved <= box_edge  # only a clipped fallback can be near
     box_return = float(cells[1][5].split()[0])
     assert 0 < box_return < 200 * (0.25 + 0.75 * (1 - np.tanh(0.12 / 0.1)))  # every goal at least 0.12 m away
+
+
+def test_pushstats_distances_by_hand():
+    """pushstats.stats on two hand-built episodes: block-goal distances at the start, end and
+    closest, the hand-block distance at the end, the share ending ≥ 5 cm nearer, success, return."""
+    import pushstats
+
+    obs = np.zeros((2, 3, 34))
+    obs[:, :, 31:34] = [0.5, 0.0, 0.025]  # the goal
+    # episode 0: the block pushed from 0.26 m to 0.10 m away, passing 0.08 m; episode 1: not moved
+    obs[0, :, 21:24] = [[0.24, 0.0, 0.025], [0.42, 0.0, 0.025], [0.40, 0.0, 0.025]]
+    obs[1, :, 21:24] = [0.5, 0.26, 0.025]
+    obs[:, -1, 18:21] = obs[:, -1, 21:24] + [0.0, 0.0, 0.03]  # the hand 3 cm above the block at the end
+    reward = np.array([[1.0, 2.0], [0.5, 0.5]])
+    success = np.array([[0.0, 1.0], [0.0, 0.0]])
+    s = pushstats.stats(obs, reward, success)
+    assert s["start_m"] == pytest.approx(0.26) and s["end_m"] == pytest.approx((0.10 + 0.26) / 2)
+    assert s["min_m"] == pytest.approx((0.08 + 0.26) / 2) and s["hand_block_end_m"] == pytest.approx(0.03)
+    assert s["nearer_share"] == 0.5 and s["success_end"] == 0.5 and s["success_ever"] == 0.5
+    assert s["return"] == pytest.approx((3.0 + 1.0) / 2)
