@@ -33,7 +33,7 @@ help:
 	@echo "make pretrain TASK=<task|family> [CONFIG=file] [DEVICES=all|N] [TASK_MODULES=my_tasks/reach.py] [ARGS='key=value ...']"
 	@echo "make transfer TASK=<family> CKPT=<run dir> [METHOD=ours|scratch|taskid|noinference]"
 	@echo "make transfer TASK=<family> CKPT=<sweep dir> [POINTS=0,1,2] | METHOD=scratch SEEDS=0,1,2   (one vmapped transfer sweep)"
-	@echo "make sweep EXP=experiments/<sweep>.yaml"
+	@echo "make sweep EXP=experiments/<sweep>.yaml | RUN=<sweep dir> [ARGS='total_env_steps=N time_limit_s=S']   (go on with it)"
 	@echo "make export RUN=<run or sweep dir> TO=<new dir>   (skills without replay, for CKPT=)"
 	@echo "make test            CPU test suite"
 	@echo "make test-profile    the suite from an empty compile cache, with each test's CPU-seconds"
@@ -67,8 +67,9 @@ pretrain: $(STAMP)
 transfer: $(STAMP)
 	$(PY) -m skill_mjx transfer --task $(TASK) --method $(METHOD) $(if $(CKPT),--ckpt $(CKPT)) $(if $(POINTS),--points $(POINTS)) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(CONFIG),--config $(CONFIG)) $(ARGS)
 
+# RUN=<sweep dir>: go on with that sweep from its points' checkpoints (ARGS='total_env_steps=... time_limit_s=...')
 sweep: $(STAMP)
-	$(PY) -m skill_mjx sweep --exp $(EXP)
+	$(PY) -m skill_mjx sweep $(if $(RUN),--resume $(RUN) $(ARGS),--exp $(EXP))
 
 # a pretraining run's (or sweep's) networks without its replay: a small folder that CKPT= accepts
 .PHONY: export

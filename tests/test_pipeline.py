@@ -381,6 +381,41 @@ def test_sweep_time_limit_saves_every_point_where_it_stopped(tmp_path):
         assert (run_dir / "points" / str(i) / "eval.jsonl").read_text().count("\n") == 1
 
 
+def test_sweep_resumed_from_its_checkpoints_equals_the_uninterrupted_sweep(tmp_path):
+    """A sweep stopped at 3 chunks and resumed to 4 ends in the state, metrics and evaluations of one
+    run straight to 4, bit for bit; a point whose newest checkpoint is missing (a kill mid-save) makes
+    every point go on from the newest step they all hold; bad resumes are refused by name."""
+    from skill_mjx.config import ConfigError
+    from skill_mjx.sweep import resume_sweep, run_sweep
+
+    sweep = tmp_path / "sweep.yaml"
+    sweep.write_text(yaml.safe_dump({
+        "task": TASK, **{k: yaml.safe_load(v) for k, v in (o.split("=") for o in TINY)}, "eval_every": 2 * CHUNK,
+        "checkpoint_every": CHUNK, "grid": {"alpha2": [0.0, 0.01], "seed": [0]}}))
+    full, _, s_full = run_sweep(sweep, verbose=False, run_dir=str(tmp_path), overrides={"run_name": "full", "total_env_steps": 4 * CHUNK})
+    cut, _, _ = run_sweep(sweep, verbose=False, run_dir=str(tmp_path), overrides={"run_name": "cut", "total_env_steps": 3 * CHUNK})
+    assert checkpoint.list_checkpoints(full / "points" / "0") == [3 * CHUNK, 4 * CHUNK]  # periodic + final, two kept
+    shutil.rmtree(checkpoint.checkpoint_dir(cut / "points" / "1") / str(3 * CHUNK))  # point 1 lost its newest
+    with pytest.raises(ConfigError, match="cannot change alpha2 when resuming"):
+        resume_sweep(cut, {"alpha2": 0.5})
+    with pytest.raises(ConfigError, match="is not a sweep folder"):
+        resume_sweep(cut / "points")
+    with pytest.raises(ConfigError, match="raise total_env_steps"):
+        resume_sweep(cut, {"total_env_steps": 2 * CHUNK}, verbose=False)
+    _, summary, s_cut = resume_sweep(cut, {"total_env_steps": 4 * CHUNK}, verbose=False)  # on from 2 chunks
+    assert [s["env_steps"] for s in summary] == [4 * CHUNK] * 2
+    for a, b in zip(jax.tree.leaves(s_full), jax.tree.leaves(s_cut)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    for i in (0, 1):
+        for name, drop in (("metrics.jsonl", "env_steps_per_s"), ("eval.jsonl", None)):
+            rows = [[{k: v for k, v in json.loads(x).items() if k != drop} for x in (d / "points" / str(i) / name).read_text().splitlines()]
+                    for d in (full, cut)]
+            assert rows[0] == rows[1] and len(rows[0]) == {"metrics.jsonl": 4, "eval.jsonl": 2}[name], (i, name)
+    assert json.loads((cut / "points.json").read_text())[1]["env_steps"] == 4 * CHUNK
+    res = cli_here("sweep", "--exp", str(sweep), "--resume", str(cut))
+    assert res.returncode == 2 and "not both" in res.stderr
+
+
 def test_progress_line_says_time_left_at_the_rate_since_the_compile_chunk():
     """Time left = remaining steps at the wall-clock rate since the first report (hand values)."""
     import io

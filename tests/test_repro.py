@@ -184,3 +184,52 @@ def test_pushstats_distances_by_hand():
     assert s["min_m"] == pytest.approx((0.08 + 0.26) / 2) and s["hand_block_end_m"] == pytest.approx(0.03)
     assert s["nearer_share"] == 0.5 and s["success_end"] == 0.5 and s["success_ever"] == 0.5
     assert s["return"] == pytest.approx((3.0 + 1.0) / 2)
+
+
+def test_fig4_extend_resumes_a_time_limited_pretraining_and_adds_its_wall_time(tmp_path, monkeypatch):
+    """fig4.py --extend: a pretrain-ours that time_limit_s stopped goes on through resume_sweep (with
+    this call's budget settings only), its wall time added to the earlier calls'; without the time
+    limit, or without --extend, the stage is kept; once taskid has pretrained, --extend is refused.
+    The sweeps and exports are stand-ins here (the resume itself: tests/test_pipeline.py)."""
+    import json
+
+    import fig4
+
+    calls = []
+
+    def fake_sweep(kind, limited):
+        def run(path_or_dir, *a, **k):
+            calls.append((kind, k.get("overrides") if kind == "new" else a[0]))
+            d = tmp_path / "out" / "runs" / "pointmass-pre"
+            (d / "points" / "0").mkdir(parents=True, exist_ok=True)
+            return d, [{"point": {"alpha2": a2, "alpha3": 0.05, "seed": 0}, "env_steps": 100 * len(calls),
+                        **({"time_limited": True} if limited else {})} for a2 in (0.01, 0.0)], None
+        return run
+
+    def fake_export(run_dir, dest):
+        (dest / "points" / "0").mkdir(parents=True)
+        (dest / "points" / "0" / "skills.json").write_text("{}")
+        return dest
+
+    monkeypatch.setattr(fig4.export, "export_skills", fake_export)
+    monkeypatch.setattr(fig4.export, "copy_logs", lambda *a, **k: None)
+    argv = ["--family", "pointmass", "--out", str(tmp_path / "out"), "--stages", "pretrain-ours", "--seeds", "0",
+            "--cache", "", "--pre-set", "time_limit_s=5", "total_env_steps=1000"]
+    monkeypatch.setattr(fig4, "run_sweep", fake_sweep("new", True))
+    monkeypatch.setattr(fig4, "resume_sweep", fake_sweep("resume", True))
+    fig4.main(argv)
+    fig4.main(argv)  # no --extend: kept
+    fig4.main(argv + ["--extend"])
+    assert [c[0] for c in calls] == ["new", "resume"]
+    assert calls[1][1] == {"time_limit_s": "5", "total_env_steps": "1000"}  # the budget settings, nothing else
+    res = json.loads((tmp_path / "out" / "fig4-results.json").read_text())
+    assert res["pretrain"]["pointmass-pre"][0]["env_steps"] == 200 and res["wall_s"]["pointmass-pre"] >= 0
+    monkeypatch.setattr(fig4, "resume_sweep", fake_sweep("resume", False))
+    fig4.main(argv + ["--extend"])  # reaches its budget: no longer time-limited
+    fig4.main(argv + ["--extend"])  # nothing left to extend: kept
+    assert [c[0] for c in calls] == ["new", "resume", "resume"]
+    res["pretrain"]["pointmass-pre-taskid"] = res["pretrain"]["pointmass-pre"]
+    res["pretrain"]["pointmass-pre"][0]["time_limited"] = True
+    (tmp_path / "out" / "fig4-results.json").write_text(json.dumps(res))
+    with pytest.raises(SystemExit):
+        fig4.main(argv + ["--extend"])

@@ -22,7 +22,11 @@ safety net). Each finished pretraining sweep is exported (`skill_mjx.export`: th
 replay) to ``<out>/skills/<name>``, and the transfers read those exports.
 Resumable: a stage already in ``<out>/fig4-results.json`` (a pretraining stage: with its skills
 export still there) is not run again, so ``--stages pretrain-ours``, ``--stages pretrain-taskid,transfer --methods ours`` and so
-on (calls with the same ``--out``) split the work. Compiled programs go to a persistent XLA cache (``--cache``, default ``<runs>/xla-cache``):
+on (calls with the same ``--out``) split the work. ``--extend`` goes on with an ours/noinference
+pretraining that its ``time_limit_s`` stopped (a device call is short): its sweep resumes from the
+points' checkpoints (`skill_mjx.sweep.resume_sweep`, the run folder must still be there) for another
+``time_limit_s``, up to ``total_env_steps``, and is exported again; taskid then pretrains for the env
+steps it reached, so ``--extend`` is refused once taskid has pretrained. Compiled programs go to a persistent XLA cache (``--cache``, default ``<runs>/xla-cache``):
 the ours and noinference transfer sweeps are the same program and compile once.
 Writes ``<out>/fig4-results.json`` (per method and seed: the transfer evaluation curve; per
 pretraining point: its final evaluation per task; wall time per stage) and copies each point's
@@ -34,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import time
 from pathlib import Path
 
@@ -43,7 +48,7 @@ import yaml
 from skill_mjx import export
 from skill_mjx.config import from_dict, parse_overrides, read_file
 from skill_mjx.metrics import read_jsonl
-from skill_mjx.sweep import run_sweep
+from skill_mjx.sweep import resume_sweep, run_sweep
 from skill_mjx.transfer import run_transfer_sweep
 
 HERE = Path(__file__).resolve().parents[1]
@@ -60,7 +65,11 @@ def _sweep_file(runs: Path, name: str, base: str, grid: dict, **settings) -> Pat
 def _set_aside(runs: Path, name: str) -> None:
     """A run folder left by a stage that did not finish (a cut-off call) is renamed, not reused."""
     if (runs / name).exists():
-        (runs / name).rename(runs / f"{name}.partial-{time.strftime('%Y%m%d-%H%M%S')}")
+        stem = runs / f"{name}.partial-{time.strftime('%Y%m%d-%H%M%S')}"
+        dest, n = stem, 1
+        while dest.exists():  # two in one second
+            dest, n = stem.with_name(f"{stem.name}-{n}"), n + 1
+        (runs / name).rename(dest)
 
 
 def _evals(point_dir: Path) -> list[list[float]]:
@@ -105,6 +114,8 @@ def main(argv=None) -> None:
     p.add_argument("--stages", default="pretrain,transfer",
                    help="pretrain (= pretrain-ours,pretrain-taskid), transfer; finished stages are kept")
     p.add_argument("--methods", default=",".join(METHODS), help="transfer methods to run")
+    p.add_argument("--extend", action="store_true",
+                   help="go on with a time-limited ours/noinference pretraining from its checkpoints (with --stages pretrain-ours)")
     p.add_argument("--cache", default=None,
                    help="persistent XLA compilation cache (default: $JAX_COMPILATION_CACHE_DIR, else <runs>/xla-cache; '' = off)")
     args = p.parse_args(argv)
@@ -143,9 +154,9 @@ def main(argv=None) -> None:
         """A finished pretraining stage's skills export (what transfer reads; it survives the run folders)."""
         return skills / name if name in results["pretrain"] and export.is_export(skills / name / "points" / "0") else None
 
-    def record(name: str, run_dir: Path, t0: float, summary: list) -> str:
-        """Note a finished stage's wall time and run folder; its budget as printed."""
-        results["wall_s"][name] = time.perf_counter() - t0
+    def record(name: str, run_dir: Path, t0: float, summary: list, before: float = 0.0) -> str:
+        """Note a finished stage's wall time (`before`: of the calls it went on from) and run folder; its budget as printed."""
+        results["wall_s"][name] = before + time.perf_counter() - t0
         results["run_dirs"][name] = str(run_dir.resolve().relative_to(runs.resolve()))
         limited = " (time limit)" if summary[0].get("time_limited") else ""
         return f"{name}: {results['wall_s'][name]:.0f}s, {summary[0].get('env_steps')} env steps a point{limited}"
@@ -160,24 +171,40 @@ def main(argv=None) -> None:
     for stage, name, grid, settings in (("pretrain-ours", f"{fam}-pre", {"alpha2": [alpha2, 0.0], "alpha3": alpha3s, "seed": seeds}, {}),
                                         ("pretrain-taskid", f"{fam}-pre-taskid", {"alpha3": alpha3s[:1], "seed": seeds},
                                          {"embedding": "taskid", "alpha2": alpha2})):
-        if kept := finished(name):
+        extend = (args.extend and stage == "pretrain-ours" and stage in stages and finished(name) is not None
+                  and results["pretrain"][name][0].get("time_limited"))
+        if extend and f"{fam}-pre-taskid" in results["pretrain"]:
+            p.error(f"--extend: taskid has pretrained already, for the env steps {name} reached; extending {name} "
+                    "now would give the methods different budgets (start another --out)")
+        if not extend and (kept := finished(name)):
             pre[name] = kept
             print(f"{name}: kept from {kept}", flush=True)
             continue
         if stage not in stages:
             print(f"{name}: not run (--stages {args.stages}); no transfer from it", flush=True)
             continue
-        over = {**pre_over, "run_name": name}
-        first = results["pretrain"].get(f"{fam}-pre")
-        if name != f"{fam}-pre" and first and first[0].get("time_limited"):
-            over["total_env_steps"] = first[0]["env_steps"]  # the budget ours and noinference reached
-        _set_aside(runs, name)
-        t0 = time.perf_counter()
-        run_dir, summary, _ = run_sweep(_sweep_file(runs, name, f"{fam}.yaml", grid, **settings), verbose=False, run_dir=str(runs),
-                                        overrides=over)
-        done = record(name, run_dir, t0, summary)
-        _set_aside(skills, name)
-        pre[name] = export.export_skills(run_dir, skills / name)  # networks without replay: small, portable
+        t0, before = time.perf_counter(), 0.0
+        if extend:  # the budget settings of this call; the sweep's own settings are kept
+            before = results["wall_s"][name]
+            changes = {k: v for k, v in pre_over.items() if k in ("total_env_steps", "time_limit_s")}
+            run_dir, summary, _ = resume_sweep(runs / results["run_dirs"][name], changes, verbose=False)
+        else:
+            over = {**pre_over, "run_name": name}
+            first = results["pretrain"].get(f"{fam}-pre")
+            if name != f"{fam}-pre" and first and first[0].get("time_limited"):
+                over["total_env_steps"] = first[0]["env_steps"]  # the budget ours and noinference reached
+            _set_aside(runs, name)
+            run_dir, summary, _ = run_sweep(_sweep_file(runs, name, f"{fam}.yaml", grid, **settings), verbose=False,
+                                            run_dir=str(runs), overrides=over)
+        done = record(name, run_dir, t0, summary, before)
+        if extend:  # the new export replaces the one it went on from once it is complete
+            shutil.rmtree(skills / f"{name}.new", ignore_errors=True)  # left by an extend that died exporting
+            new = export.export_skills(run_dir, skills / f"{name}.new")
+            shutil.rmtree(skills / name)
+            pre[name] = new.rename(skills / name)
+        else:
+            _set_aside(skills, name)
+            pre[name] = export.export_skills(run_dir, skills / name)  # networks without replay: small, portable
         results["pretrain"][name] = summary
         for i in range(len(summary)):
             export.copy_logs(run_dir / "points" / str(i), logs, f"{name}-{i}-")

@@ -21,6 +21,10 @@
 # after the pretraining / transfer ones above (later wins), e.g. PRE_EXTRA="place_scale=0.3" or
 # PRE_EXTRA="lr_alpha3=0.001 target_entropy=0.4" (docs/results.md §4l names the candidates).
 # SEEDS (default 0,1,2): fig4.py's --seeds, e.g. SEEDS=0,1,2,3,4,5 for 12 points at one α3.
+# EXTEND=1: fig4.py's --extend: a pretrain-ours that PRE_S stopped goes on from its checkpoints for
+# another PRE_S (the same DIR on the same warm machine, the same settings), e.g. three calls of
+#   EXTEND=1 STOP_S=545 PRE_S=470 bash experiments/repro/fig4_gpu.sh springwall /tmp/f4 pretrain-ours
+# (the first call starts it: --extend has nothing to extend yet).
 # At the end DIR's fig4-results.json and a tarball of its small logs are copied to $OUT when it is set.
 set -euo pipefail
 FAMILY=${1:?family: springwall | lwall | railpush}
@@ -36,7 +40,7 @@ STOP_S=${STOP_S:-0}  # > 0: stop fig4.py (SIGINT) after this many seconds; finis
 PRE="num_envs=128 batch_size=256 seq_len=10 updates_per_iter=8 chunk_iters=50 eval_every=250000 total_env_steps=20000000 time_limit_s=$PRE_S ${PRE_EXTRA:-}"
 TR="num_envs=256 batch_size=256 updates_per_iter=16 chunk_iters=20 eval_every=250000 total_env_steps=$TR_STEPS time_limit_s=$TR_S ${TR_EXTRA:-}"
 PYTHONUNBUFFERED=1 timeout -s INT "$STOP_S" $PY experiments/repro/fig4.py --family "$FAMILY" --out "$DIR" \
-  --stages "$STAGE" --methods "$METHODS" --seeds "${SEEDS:-0,1,2}" ${ALPHA3:+--alpha3 "$ALPHA3"} --pre-set $PRE --transfer-set $TR || echo "fig4.py stopped: exit $?"
+  --stages "$STAGE" --methods "$METHODS" --seeds "${SEEDS:-0,1,2}" ${EXTEND:+--extend} ${ALPHA3:+--alpha3 "$ALPHA3"} --pre-set $PRE --transfer-set $TR || echo "fig4.py stopped: exit $?"
 if [ -n "${OUT:-}" ] && [ -f "$DIR/fig4-results.json" ]; then
   cp "$DIR/fig4-results.json" "$OUT/fig4-results-$FAMILY.json"
   tar czf "$OUT/fig4-logs-$FAMILY.tgz" -C "$DIR" "$FAMILY-logs" $(cd "$DIR" && ls -d skills 2>/dev/null)

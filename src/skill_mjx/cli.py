@@ -5,6 +5,7 @@
     transfer ... --ckpt SWEEP [--points 0,1,2] | --ckpt RUN1,RUN2 | --method scratch --seeds 0,1,2
              (several runs or seeds: one vmapped transfer sweep, one compile)
     sweep    --exp FILE
+    sweep    --resume SWEEP [total_env_steps=N time_limit_s=S ...]   (go on from its points' checkpoints)
     export   --run RUN|SWEEP --to DIR [--step N]   (networks + statistics, no replay: skill_mjx.export)
 
 Bad input (unknown keys or tasks, wrong types or ranges, missing files, a
@@ -24,10 +25,9 @@ import sys
 import warnings
 from pathlib import Path
 
-from skill_mjx.config import ConfigError, from_dict, load, parse_overrides
+from skill_mjx.config import RESUME_MAY_CHANGE, ConfigError, check_resume_changes, from_dict, load, parse_overrides
 
 EXPERIMENTS = Path(__file__).resolve().parents[2] / "experiments"
-RESUME_MAY_CHANGE = {"total_env_steps", "checkpoint_every", "checkpoint_keep", "time_limit_s"}
 
 
 def _config_for(task: str | None, config_path: str | None, overrides: list[str], default_name: str | None = None):
@@ -76,9 +76,7 @@ def cmd_pretrain(args) -> int:
             run_dir = _latest_run(Path(cfg.run_dir), envs.resolve(cfg.task))
         cfg = read_run_config(run_dir)
         changes = parse_overrides(args.overrides)
-        frozen = sorted(set(changes) - RESUME_MAY_CHANGE)
-        if frozen:
-            raise ConfigError(f"cannot change {', '.join(frozen)} when resuming; only {', '.join(sorted(RESUME_MAY_CHANGE))}")
+        check_resume_changes(changes)
         cfg = from_dict(changes, cfg)
         if distributed.is_writer():  # process 0 of a run over several processes
             write_run_config(run_dir, cfg)
@@ -154,9 +152,16 @@ def cmd_export(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from skill_mjx.sweep import run_sweep
+    from skill_mjx.sweep import resume_sweep, run_sweep
 
-    run_dir, _, _ = run_sweep(args.exp)
+    if (args.exp is None) == (args.resume is None):
+        raise ConfigError("sweep takes --exp FILE (a new sweep) or --resume SWEEP_DIR (go on with one), not both")
+    if args.overrides and args.exp:
+        raise ConfigError("key=value settings go with --resume (e.g. total_env_steps=...); a new sweep's are in its file")
+    if args.resume:
+        run_dir, _, _ = resume_sweep(args.resume, parse_overrides(args.overrides))
+    else:
+        run_dir, _, _ = run_sweep(args.exp)
     print(f"run folder: {run_dir}")
     return 0
 
@@ -194,7 +199,9 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--step", type=int, default=None, help="checkpoint step (default: the newest valid one)")
     e.set_defaults(func=cmd_export)
     s = sub.add_parser("sweep", help="a grid over traced settings as one vmapped program")
-    s.add_argument("--exp", required=True, help="sweep file (.yaml/.toml)")
+    s.add_argument("--exp", default=None, help="sweep file (.yaml/.toml)")
+    s.add_argument("--resume", default=None, help="a sweep folder to go on with, from its points' newest common checkpoint")
+    s.add_argument("overrides", nargs="*", help=f"with --resume: key=value of {', '.join(sorted(RESUME_MAY_CHANGE))}")
     s.set_defaults(func=cmd_sweep)
     try:
         args = parser.parse_args(argv)

@@ -111,6 +111,16 @@ _POSITIVE = (
 _NON_NEGATIVE = ("devices", "checkpoint_every", "eval_every", "z_period", "episode_length", "place_scale", "history", "learning_starts", "alpha1", "alpha2", "alpha3", "max_grad_norm", "seed", "lr_embedding", "lr_embedding_switch", "time_limit_s", "lr_alpha3")
 
 
+# the settings a resumed run or sweep may change (`pretrain --resume`, `sweep --resume`); the rest are its own
+RESUME_MAY_CHANGE = frozenset({"total_env_steps", "checkpoint_every", "checkpoint_keep", "time_limit_s"})
+
+
+def check_resume_changes(changes: dict) -> None:
+    """Raise ConfigError naming the settings of `changes` that a resume may not change."""
+    if frozen := sorted(set(changes) - RESUME_MAY_CHANGE):
+        raise ConfigError(f"cannot change {', '.join(frozen)} when resuming; only {', '.join(sorted(RESUME_MAY_CHANGE))}")
+
+
 ALPHA3_RANGE = (1e-8, 10.0)  # where a tuned α3 (lr_alpha3 > 0) is kept (learner.alpha3_step)
 _INT_LIMIT = 2**31  # ints end up as int32 on the device (and seed in PRNGKey)
 

@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 
 from skill_mjx import checkpoint, envs, tblog
-from skill_mjx.config import ConfigError, from_dict, read_file
+from skill_mjx.config import ConfigError, check_resume_changes, from_dict, read_file
 from skill_mjx.evaluation import make_evaluator
 from skill_mjx.learner import hparams_from, make_train_step
 from skill_mjx.metrics import MetricsWriter, to_python
@@ -89,14 +89,79 @@ def run_sweep(path: str | Path, write: bool = True, verbose: bool = True, run_di
     return run_points(base, configs, points, lambda _: env, None, name, write=write, verbose=verbose)
 
 
+def resume_sweep(run_dir: str | Path, changes: dict | None = None, verbose: bool = True):
+    """Go on with the sweep in folder `run_dir` (written by `run_sweep`) from the newest checkpoint
+    step all its points hold, with its own settings and points; `changes` may set only
+    `config.RESUME_MAY_CHANGE` (e.g. a larger ``total_env_steps``; ``time_limit_s`` counts from this call).
+    The points' logs keep what their checkpoint had seen and go on after it. Same return as `run_sweep`."""
+    from skill_mjx.train import read_run_config
+
+    run_dir = Path(run_dir)
+    if not (run_dir / "config.yaml").is_file() or not (run_dir / "points").is_dir():
+        raise ConfigError(f"{run_dir} is not a sweep folder (no config.yaml and points/ in it)")
+    check_resume_changes(changes or {})
+    base = from_dict(changes or {}, read_run_config(run_dir))
+    n = sum(1 for d in (run_dir / "points").iterdir() if d.name.isdigit())
+    points = []
+    for i in range(n):
+        f = run_dir / "points" / str(i) / "point.json"
+        if not f.is_file():
+            raise ConfigError(f"{run_dir}: point {i} has no point.json (not a folder `run_sweep` wrote)")
+        points.append(json.loads(f.read_text()))
+    configs = [from_dict(p, base) for p in points]
+    env = envs.for_config(base)
+    return run_points(base, configs, points, lambda _: env, None, run_dir.name, verbose=verbose, resume=run_dir)
+
+
+def _resume_points(run_dir: Path, points: list[dict], configs: list, one_state):
+    """(states stacked over points, chunk) from the newest checkpoint step that every point of the
+    sweep folder `run_dir` holds and restores. Raises ConfigError (not a sweep folder of these points)
+    or checkpoint.CheckpointError (no step restores for all)."""
+    dirs = [run_dir / "points" / str(i) for i in range(len(points))]
+    found = sorted(int(p.name) for p in (run_dir / "points").glob("*") if p.name.isdigit()) if (run_dir / "points").is_dir() else []
+    if found != list(range(len(points))):
+        raise ConfigError(f"{run_dir} is not a folder of this sweep: it holds points {found}, the grid has {len(points)}")
+    for i, (d, p) in enumerate(zip(dirs, points)):
+        old = json.loads((d / "point.json").read_text()) if (d / "point.json").is_file() else None
+        if old != to_python(p):
+            raise ConfigError(f"{run_dir}: point {i} is {old}, this sweep's point {i} is {to_python(p)} (another grid or order)")
+    common = set.intersection(*(set(checkpoint.list_checkpoints(d)) for d in dirs))
+    target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), one_state)
+    problems = []
+    for step in sorted(common, reverse=True):  # a kill mid-save leaves the newest step in some points only
+        try:
+            restored = [checkpoint.restore(d, target, c, step=step) for d, c in zip(dirs, configs)]
+        except checkpoint.IncompatibleCheckpointError:
+            raise
+        except checkpoint.CheckpointError as e:
+            problems.append(f"{step}: {e}")
+            continue
+        states = jax.tree.map(lambda *xs: jnp.stack(xs), *[st for st, _ in restored])
+        return states, int(restored[0][1]["extra"]["chunk"])
+    raise checkpoint.CheckpointError(f"{run_dir}: no checkpoint step that every point holds restores "
+                                     f"(common steps: {sorted(common) or 'none'}{'; ' if problems else ''}{'; '.join(problems)})")
+
+
+def _cut_logs(point_dir: Path, chunks: int, steps: int) -> None:
+    """A resumed point's logs up to its checkpoint: `chunks` training records, evaluations at ≤ `steps`."""
+    from skill_mjx.train import _cut_jsonl
+
+    _cut_jsonl(point_dir / "metrics.jsonl", chunks)
+    ev = point_dir / "eval.jsonl"
+    rows = [json.loads(x) for x in ev.read_text().splitlines() if x.strip()] if ev.exists() else []
+    _cut_jsonl(ev, sum(1 for r in rows if r.get("env_steps", 0) <= steps))
+
+
 def run_points(base, configs: list, points: list[dict], env_of: Callable, extras, name: str, write: bool = True,
-               verbose: bool = True, point_files: list[dict] | None = None):
+               verbose: bool = True, point_files: list[dict] | None = None, resume: Path | None = None):
     """Train the points `configs` (differing only in traced settings and the seed) as one vmapped program.
 
     env_of(extra) -> the env of one point, where `extra` is that point's slice of `extras` (a pytree
     with a leading point axis, or None): the env is built inside the vmapped trace, so points may
     differ in arrays the env closes over (a transfer sweep's frozen skills) and still share one
     compile. point_files: per point, extra JSON files to write into its folder (name -> object).
+    resume: the sweep folder to go on in (`run_sweep`'s `resume`); `name` is then unused.
+    Checkpoints: every point at every ``checkpoint_every`` env steps and at the end (full state).
     Returns (run folder or None, per-point summaries, the final states stacked over points)."""
     pick = lambda tree, i: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
     env0 = env_of(pick(extras, 0))  # static sizes, names and the per-chunk budget
@@ -112,26 +177,47 @@ def run_points(base, configs: list, points: list[dict], env_of: Callable, extras
         return make_evaluator(learner.nets, env_of(ex), episode_length, base.eval_episodes, base.eval_samples)(params, norm, key)
 
     evaluate = jax.jit(jax.vmap(evaluate_one, in_axes=(0, 0, 0, None)))
-    run_dir = make_run_dir(base.replace(run_name=name)) if write else None
-    writers, point_dirs = [], []
-    if write:
-        for i, (p, c) in enumerate(zip(points, configs)):
-            d = run_dir / "points" / str(i)
-            d.mkdir(parents=True)
-            write_run_config(d, c)  # each point is a run folder of its own (transfer, plots)
-            (d / "point.json").write_text(json.dumps(p))
-            for fname, obj in (point_files[i] if point_files else {}).items():
-                (d / fname).write_text(json.dumps(obj))
-            writers.append(tblog.with_tensorboard(MetricsWriter(d), MetricsWriter(d, "eval"), env0.task_names))
-            point_dirs.append(d)
     # env steps of the underlying task per chunk (a transfer macro step is z_period task steps)
     per_chunk = learner.env_steps_per_chunk * getattr(env0, "steps_per_action", 1)
     n_chunks = max(1, -(-base.total_env_steps // per_chunk))
     eval_period = max(1, base.eval_every // per_chunk) if base.eval_every else n_chunks
+    ckpt_period = max(1, base.checkpoint_every // per_chunk) if base.checkpoint_every else n_chunks
+    start = 0
+    if resume is not None:
+        states, start = _resume_points(resume, points, configs, pick(states, 0))
+        if start >= n_chunks:
+            raise ConfigError(f"{resume} is trained to {start * per_chunk:,} env steps a point already, this budget's "
+                              f"{n_chunks * per_chunk:,} (total_env_steps={base.total_env_steps:,}); raise total_env_steps")
+        run_dir = resume
+        write_run_config(run_dir, base.replace(run_name=run_dir.name))  # this call's settings (its budget)
+    else:
+        run_dir = make_run_dir(base.replace(run_name=name)) if write else None
+    writers, point_dirs = [], []
+    if write:
+        for i, (p, c) in enumerate(zip(points, configs)):
+            d = run_dir / "points" / str(i)
+            if resume is None:
+                d.mkdir(parents=True)
+                (d / "point.json").write_text(json.dumps(p))
+                for fname, obj in (point_files[i] if point_files else {}).items():
+                    (d / fname).write_text(json.dumps(obj))
+            else:
+                _cut_logs(d, start, start * per_chunk)
+            write_run_config(d, c)  # each point is a run folder of its own (transfer, plots); a resume's budget
+            writers.append(tblog.with_tensorboard(MetricsWriter(d), MetricsWriter(d, "eval"), env0.task_names))
+            point_dirs.append(d)
+    if resume is not None and verbose:
+        print(f"resuming {resume} at chunk {start} ({start * per_chunk:,} env steps a point)", flush=True)
+
+    def save(done: int, keep: int = 2):  # two: a kill during a save leaves the step before in every point
+        for i, (d, c) in enumerate(zip(point_dirs, configs)):
+            checkpoint.save(d, done * per_chunk, pick(states, i), c, extra={"chunk": done, "evals": -1}, keep=keep)
+
     eval_key = jax.random.PRNGKey(10_000)
     finals = [None] * len(points)
     t_loop = time.perf_counter()
-    for c in range(n_chunks):
+    c = start - 1
+    for c in range(start, n_chunks):
         t0 = time.perf_counter()
         states, m = step(extras, states)
         m = jax.device_get(m)
@@ -160,10 +246,11 @@ def run_points(base, configs: list, points: list[dict], env_of: Callable, extras
                 print(f"time limit of {base.time_limit_s:g} s reached after chunk {c + 1} ({steps:,} env steps a point); "
                       "final evaluation and checkpoints saved", flush=True)
             break
+        if write and (c + 1) % ckpt_period == 0 and c + 1 < n_chunks:
+            save(c + 1)
     done = c + 1  # chunks trained: all, or up to the time limit
     if write:  # a final full-state checkpoint per point
-        for i, (d, c) in enumerate(zip(point_dirs, configs)):
-            checkpoint.save(d, done * per_chunk, pick(states, i), c, extra={"chunk": done, "evals": -1}, keep=1)
+        save(done)
     summary = [{"point": p, **(f or {}), **({"time_limited": True} if time_limited else {})}
                for p, f in zip(points, finals)]
     if write:
