@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import glob
+import gzip
 import json
 import re
 import shutil
@@ -163,6 +164,8 @@ def main(argv=None) -> int:
     p.add_argument("--chunks", type=int, default=3, help="chunks traced after warm-up")
     p.add_argument("--trace-dir", default=None, help="keep the trace here (default: a temporary folder)")
     p.add_argument("--json", default=None)
+    p.add_argument("--hlo-out", default=None, help="also write the compiled program's HLO text here (gzip if it ends in .gz): "
+                   "a kernel's instruction, shapes and fusion, to read offline")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="extra Config fields (e.g. compute_dtype=bfloat16)")
     a = p.parse_args(argv)
 
@@ -209,7 +212,12 @@ def main(argv=None) -> int:
         shutil.rmtree(trace_dir, ignore_errors=True)
     if not planes:
         rec["note"] = "no device streams in the trace (CPU backend): wall time only"
-    sources = kernel_sources(step.as_text()) if planes else {}
+    hlo = step.as_text()
+    sources = kernel_sources(hlo) if planes else {}
+    if a.hlo_out:
+        opener = gzip.open if a.hlo_out.endswith(".gz") else open
+        with opener(a.hlo_out, "wt") as f:
+            f.write(hlo)
     for name, ks in planes.items():
         rec[name] = summarise(ks, updates, sources=sources, iterations=iterations)
     text = json.dumps(rec, indent=1)

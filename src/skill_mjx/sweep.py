@@ -160,8 +160,9 @@ def run_points(base, configs: list, points: list[dict], env_of: Callable, extras
     with a leading point axis, or None): the env is built inside the vmapped trace, so points may
     differ in arrays the env closes over (a transfer sweep's frozen skills) and still share one
     compile. point_files: per point, extra JSON files to write into its folder (name -> object).
-    resume: the sweep folder to go on in (`run_sweep`'s `resume`); `name` is then unused.
-    Checkpoints: every point at every ``checkpoint_every`` env steps and at the end (full state).
+    resume: the sweep folder to go on in (`resume_sweep`); `name` is then unused.
+    Checkpoints: every point at every ``checkpoint_every`` env steps and at the end (full state, the
+    newest two kept: a kill during a save leaves the step before in every point).
     Returns (run folder or None, per-point summaries, the final states stacked over points)."""
     pick = lambda tree, i: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
     env0 = env_of(pick(extras, 0))  # static sizes, names and the per-chunk budget
@@ -209,14 +210,13 @@ def run_points(base, configs: list, points: list[dict], env_of: Callable, extras
     if resume is not None and verbose:
         print(f"resuming {resume} at chunk {start} ({start * per_chunk:,} env steps a point)", flush=True)
 
-    def save(done: int, keep: int = 2):  # two: a kill during a save leaves the step before in every point
+    def save(done: int):
         for i, (d, c) in enumerate(zip(point_dirs, configs)):
-            checkpoint.save(d, done * per_chunk, pick(states, i), c, extra={"chunk": done, "evals": -1}, keep=keep)
+            checkpoint.save(d, done * per_chunk, pick(states, i), c, extra={"chunk": done, "evals": -1}, keep=2)
 
     eval_key = jax.random.PRNGKey(10_000)
     finals = [None] * len(points)
     t_loop = time.perf_counter()
-    c = start - 1
     for c in range(start, n_chunks):
         t0 = time.perf_counter()
         states, m = step(extras, states)
