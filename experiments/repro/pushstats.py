@@ -4,7 +4,7 @@
 
 RUN: run folders or exported skill points (`fig4.py`'s DIR/skills/<name>/points/<i>). For each
 task, `samples` z ~ p(z|t) × `episodes` episodes with mean actions and z held (the evaluation
-protocol's rollouts, `SkillModel.rollout`), key PRNGKey(seed). A return alone does not say
+protocol's rollouts, `SkillModel.rollout`), keys from PRNGKey(seed + task id). A return alone does not say
 whether the block moved (the pretraining rewards pay reaching and placing, and the place term's
 length scale changes the scale of the return), so this reads the block and the goal out of the
 observations (`arm_tasks.BLOCK`, `GOAL`, `GRIP`) and reports, per task, medians over episodes of:
