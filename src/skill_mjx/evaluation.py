@@ -11,13 +11,13 @@ per-episode arrays for interval estimates across seeds.
 
 from __future__ import annotations
 
-import functools
 from typing import Callable
 
 import jax
 import jax.numpy as jnp
 
 from skill_mjx import networks as nw
+from skill_mjx.learner import Bound
 from skill_mjx.losses import Networks
 
 
@@ -79,7 +79,7 @@ def compile_evaluator(nets: Networks, env, episode_length: int, episodes: int = 
     def evaluate(arrays, params, norm, key):
         return make_evaluator(nets, env.with_arrays(arrays), episode_length, episodes, num_samples)(params, norm, key)
 
-    return functools.partial(jax.jit(evaluate), env.arrays())
+    return Bound(jax.jit(evaluate), env.arrays())
 
 
 def evaluate_random(env, episode_length: int, key: jax.Array, episodes_per_task: int = 32):

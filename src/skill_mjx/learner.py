@@ -162,9 +162,10 @@ class Learner:
 DEFAULT_GATE = "cond"  # make_train_step's warm-up gate (bench.py records it)
 
 
-class _Bound:
+class Bound:
     """A jitted function with its first argument bound: called like the function of the rest, and
-    lowered (``.lower(...)``, for `bench`) with that argument too."""
+    lowered (``.lower(...)``, for `bench`) with that argument too. The learner's and the evaluator's
+    (`evaluation.compile_evaluator`) way to pass a transfer's frozen skill arrays as an argument."""
 
     def __init__(self, fn, first):
         self.fn, self.first = fn, first
@@ -196,8 +197,8 @@ def _arrays_as_arguments(config: Config, env, donate: bool, gate: str) -> Learne
         return inner(arrays).step(ts)
 
     arrays = env.arrays()
-    return dataclasses.replace(base, init=_Bound(jax.jit(init), arrays),
-                               step=_Bound(jax.jit(chunk, donate_argnums=(1,) if donate else ()), arrays),
+    return dataclasses.replace(base, init=Bound(jax.jit(init), arrays),
+                               step=Bound(jax.jit(chunk, donate_argnums=(1,) if donate else ()), arrays),
                                trace_count=lambda: traces[0])
 
 

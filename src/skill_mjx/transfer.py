@@ -53,8 +53,15 @@ class Skills:
 
 def skill_arrays(skills: Skills):
     """What of the frozen skills the controller's programs use: (policy, embedding, observation
-    statistics) params, the pytree `SkillEnv.with_arrays` takes."""
+    statistics) params, the pytree `SkillEnv.with_arrays` takes (`with_skill_arrays` is the inverse)."""
     return (skills.policy, skills.embedding, skills.norm)
+
+
+def with_skill_arrays(skills: Skills, arrays) -> Skills:
+    """`skills` over other (e.g. traced) arrays of `skill_arrays`' structure; the inference network,
+    which no controller program uses, dropped."""
+    policy, embedding, norm = arrays
+    return dataclasses.replace(skills, policy=policy, embedding=embedding, norm=norm, inference=None)
 
 
 def z_map(skills: Skills):
@@ -119,9 +126,7 @@ class SkillEnv:
 
     def with_arrays(self, arrays) -> "SkillEnv":
         """This env over other (e.g. traced) skill arrays of the same structure."""
-        policy, embedding, norm = arrays
-        skills = dataclasses.replace(self.skills, policy=policy, embedding=embedding, norm=norm, inference=None)
-        return SkillEnv(self.env, skills, self.z_period)
+        return SkillEnv(self.env, with_skill_arrays(self.skills, arrays), self.z_period)
 
     def skill_action(self, obs: jax.Array, z: jax.Array) -> jax.Array:
         """The frozen policy's mean action for z."""
