@@ -170,7 +170,7 @@ def test_every_benchmark_table_row_has_its_headers_cell_count():
     assert any(r.startswith("| while+conditional |") and "INTERNAL: graph" in r for r in xla), xla
 
 
-def test_bench_plan_follows_families_sections_and_inline(monkeypatch):
+def test_bench_plan_follows_families_sections_and_inline(monkeypatch, tmp_path):
     """The point-mass ablation runs only with the point mass among --families (session 33 ran it for a
     railpush-only call); --sections xla plans one job per XLA setting, whose flags run_job puts into
     the worker's XLA_FLAGS after the caller's; --inline cannot set them, so plans none and says so."""
@@ -202,5 +202,5 @@ def test_bench_plan_follows_families_sections_and_inline(monkeypatch):
     monkeypatch.setattr(subprocess, "Popen", FakeProc)
     monkeypatch.setenv("XLA_FLAGS", "--xla_dump_to=/tmp/d")
     job = bench.plan(bench.parse_args(["--sections", "xla"]), set(), None)[0][2]  # while+conditional
-    bench.run_job(job, 10.0, Path("/tmp/skill_mjx_test_bench.log"), inline=False)
+    bench.run_job(job, 10.0, tmp_path / "bench.log", inline=False)
     assert seen["env"]["XLA_FLAGS"] == "--xla_dump_to=/tmp/d --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
