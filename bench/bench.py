@@ -1320,7 +1320,8 @@ def render_markdown(data: dict) -> str:
             by[(r["variant"], r["task"], r["envs"])][r.get("of") or "error"] = r
         for (variant, task, E), rs in sorted(by.items(), key=lambda kv: (kv[0][1], kv[0][2], order.index(kv[0][0]) if kv[0][0] in order else 99)):
             raw, tr = rs.get("raw", {}), rs.get("train", {})
-            flags = f"`{raw.get('xla_flags') or tr.get('xla_flags')}`" if (raw.get("xla_flags") or tr.get("xla_flags")) else "—"
+            flags = raw.get("xla_flags") or tr.get("xla_flags")
+            flags = f"`{flags}`" if flags else "—"
             bad = next((x for x in rs.values() if x.get("error") or x.get("skipped")), None)
             if bad and not tr.get("env_steps_per_s"):
                 L.append(_error_row([variant, flags, task, E, ""], bad.get("error") or bad.get("skipped"), ncols))

@@ -219,17 +219,21 @@ def test_fig4_extend_resumes_a_time_limited_pretraining_and_adds_its_wall_time(t
     monkeypatch.setattr(fig4, "resume_sweep", fake_sweep("resume", True))
     fig4.main(argv)
     fig4.main(argv)  # no --extend: kept
+    results = tmp_path / "out" / "fig4-results.json"
+    res = json.loads(results.read_text())
+    res["wall_s"]["pointmass-pre"] = 100.0  # as if the first call had taken 100 s
+    results.write_text(json.dumps(res))
     fig4.main(argv + ["--extend"])
     assert [c[0] for c in calls] == ["new", "resume"]
     assert calls[1][1] == {"time_limit_s": "5", "total_env_steps": "1000"}  # the budget settings, nothing else
-    res = json.loads((tmp_path / "out" / "fig4-results.json").read_text())
-    assert res["pretrain"]["pointmass-pre"][0]["env_steps"] == 200 and res["wall_s"]["pointmass-pre"] >= 0
+    res = json.loads(results.read_text())
+    assert res["pretrain"]["pointmass-pre"][0]["env_steps"] == 200 and 100.0 <= res["wall_s"]["pointmass-pre"] < 110.0
     monkeypatch.setattr(fig4, "resume_sweep", fake_sweep("resume", False))
     fig4.main(argv + ["--extend"])  # reaches its budget: no longer time-limited
     fig4.main(argv + ["--extend"])  # nothing left to extend: kept
     assert [c[0] for c in calls] == ["new", "resume", "resume"]
     res["pretrain"]["pointmass-pre-taskid"] = res["pretrain"]["pointmass-pre"]
     res["pretrain"]["pointmass-pre"][0]["time_limited"] = True
-    (tmp_path / "out" / "fig4-results.json").write_text(json.dumps(res))
+    results.write_text(json.dumps(res))
     with pytest.raises(SystemExit):
         fig4.main(argv + ["--extend"])

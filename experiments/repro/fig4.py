@@ -46,7 +46,7 @@ import jax
 import yaml
 
 from skill_mjx import export
-from skill_mjx.config import from_dict, parse_overrides, read_file
+from skill_mjx.config import RESUME_MAY_CHANGE, from_dict, parse_overrides, read_file
 from skill_mjx.metrics import read_jsonl
 from skill_mjx.sweep import resume_sweep, run_sweep
 from skill_mjx.transfer import run_transfer_sweep
@@ -186,7 +186,7 @@ def main(argv=None) -> None:
         t0, before = time.perf_counter(), 0.0
         if extend:  # the budget settings of this call; the sweep's own settings are kept
             before = results["wall_s"][name]
-            changes = {k: v for k, v in pre_over.items() if k in ("total_env_steps", "time_limit_s")}
+            changes = {k: v for k, v in pre_over.items() if k in RESUME_MAY_CHANGE}
             run_dir, summary, _ = resume_sweep(runs / results["run_dirs"][name], changes, verbose=False)
         else:
             over = {**pre_over, "run_name": name}

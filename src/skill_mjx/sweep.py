@@ -113,20 +113,12 @@ def resume_sweep(run_dir: str | Path, changes: dict | None = None, verbose: bool
     return run_points(base, configs, points, lambda _: env, None, run_dir.name, verbose=verbose, resume=run_dir)
 
 
-def _resume_points(run_dir: Path, points: list[dict], configs: list, one_state):
+def _resume_points(run_dir: Path, configs: list, target):
     """(states stacked over points, chunk) from the newest checkpoint step that every point of the
-    sweep folder `run_dir` holds and restores. Raises ConfigError (not a sweep folder of these points)
-    or checkpoint.CheckpointError (no step restores for all)."""
-    dirs = [run_dir / "points" / str(i) for i in range(len(points))]
-    found = sorted(int(p.name) for p in (run_dir / "points").glob("*") if p.name.isdigit()) if (run_dir / "points").is_dir() else []
-    if found != list(range(len(points))):
-        raise ConfigError(f"{run_dir} is not a folder of this sweep: it holds points {found}, the grid has {len(points)}")
-    for i, (d, p) in enumerate(zip(dirs, points)):
-        old = json.loads((d / "point.json").read_text()) if (d / "point.json").is_file() else None
-        if old != to_python(p):
-            raise ConfigError(f"{run_dir}: point {i} is {old}, this sweep's point {i} is {to_python(p)} (another grid or order)")
+    sweep folder `run_dir` holds and restores into `target` (one point's state shapes). Raises
+    checkpoint.CheckpointError (no step restores for all) or IncompatibleCheckpointError."""
+    dirs = [run_dir / "points" / str(i) for i in range(len(configs))]
     common = set.intersection(*(set(checkpoint.list_checkpoints(d)) for d in dirs))
-    target = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), one_state)
     problems = []
     for step in sorted(common, reverse=True):  # a kill mid-save leaves the newest step in some points only
         try:
@@ -170,7 +162,7 @@ def run_points(base, configs: list, points: list[dict], env_of: Callable, extras
     learner_of = lambda ex: make_train_step(base, env_of(ex), donate=False, lift=False)  # noqa: E731  (traced per lane)
     hps = jax.tree.map(lambda *xs: jnp.stack(xs), *[hparams_from(c) for c in configs])
     keys = jnp.stack([jax.random.PRNGKey(c.seed) for c in configs])
-    states = jax.jit(jax.vmap(lambda ex, k, hp: learner_of(ex).init(k, hp)))(extras, keys, hps)
+    init_all = jax.vmap(lambda ex, k, hp: learner_of(ex).init(k, hp))
     step = jax.jit(jax.vmap(lambda ex, ts: learner_of(ex).step(ts)), donate_argnums=1)
     episode_length = base.episode_length or env0.episode_length
 
@@ -185,13 +177,16 @@ def run_points(base, configs: list, points: list[dict], env_of: Callable, extras
     ckpt_period = max(1, base.checkpoint_every // per_chunk) if base.checkpoint_every else n_chunks
     start = 0
     if resume is not None:
-        states, start = _resume_points(resume, points, configs, pick(states, 0))
+        # restored into the init's shapes (one point's), no init run
+        one = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), jax.eval_shape(init_all, extras, keys, hps))
+        states, start = _resume_points(resume, configs, one)
         if start >= n_chunks:
             raise ConfigError(f"{resume} is trained to {start * per_chunk:,} env steps a point already, this budget's "
                               f"{n_chunks * per_chunk:,} (total_env_steps={base.total_env_steps:,}); raise total_env_steps")
         run_dir = resume
         write_run_config(run_dir, base.replace(run_name=run_dir.name))  # this call's settings (its budget)
     else:
+        states = jax.jit(init_all)(extras, keys, hps)
         run_dir = make_run_dir(base.replace(run_name=name)) if write else None
     writers, point_dirs = [], []
     if write:
