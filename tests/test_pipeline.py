@@ -416,6 +416,50 @@ def test_sweep_resumed_from_its_checkpoints_equals_the_uninterrupted_sweep(tmp_p
     assert res.returncode == 2 and "not both" in res.stderr
 
 
+def test_sweep_stopped_by_a_signal_saves_every_point_and_resumes(tmp_path, monkeypatch):
+    """SIGINT/SIGTERM during a sweep (raised here, through the real handler, as chunk 2's metrics are
+    written) at chunk 3: the sweep ends that chunk, saves every point there and returns, marked interrupted;
+    SIGINT then evaluates the stopped policies (after the checkpoints), SIGTERM does not (the summary
+    says which evaluation it holds: chunk 2's, eval_every). The stopped sweep resumes to its budget."""
+    import signal
+
+    from skill_mjx import sweep as sweep_mod
+    from skill_mjx.sweep import resume_sweep, run_sweep
+
+    sweep = tmp_path / "sweep.yaml"
+    sweep.write_text(yaml.safe_dump({
+        "task": TASK, **{k: yaml.safe_load(v) for k, v in (o.split("=") for o in TINY)}, "eval_every": 2 * CHUNK,
+        "checkpoint_every": 100 * CHUNK, "total_env_steps": 5 * CHUNK, "grid": {"alpha2": [0.0, 0.01], "seed": [0]}}))
+
+    class SignalAt(sweep_mod.MetricsWriter):
+        sig = None
+
+        def write(self, record):
+            super().write(record)
+            if self.jsonl.name == "metrics.jsonl" and self.jsonl.parent.name == "0" and record["env_steps"] == 3 * CHUNK:
+                signal.raise_signal(self.sig)
+
+    monkeypatch.setattr(sweep_mod, "MetricsWriter", SignalAt)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        SignalAt.sig = sig
+        run_dir, summary, _ = run_sweep(sweep, verbose=False, run_dir=str(tmp_path), overrides={"run_name": sig.name})
+        older = {"eval_env_steps": 2 * CHUNK} if sig == signal.SIGTERM else {}
+        assert [{k: s.get(k) for k in ("env_steps", "interrupted", "time_limited", "eval_env_steps")} for s in summary] == [
+            {"env_steps": 3 * CHUNK, "interrupted": True, "time_limited": None, "eval_env_steps": None, **older}] * 2
+        assert json.loads((run_dir / "points.json").read_text()) == summary
+        for i in (0, 1):
+            d = run_dir / "points" / str(i)
+            assert checkpoint.list_checkpoints(d) == [3 * CHUNK]
+            assert [r["env_steps"] for r in map(json.loads, (d / "metrics.jsonl").read_text().splitlines())] == [CHUNK, 2 * CHUNK, 3 * CHUNK]
+            evals = [r["env_steps"] for r in map(json.loads, (d / "eval.jsonl").read_text().splitlines())]
+            assert evals == [2 * CHUNK] + ([3 * CHUNK] if sig == signal.SIGINT else []), (sig, evals)
+        assert signal.getsignal(sig) is signal.default_int_handler or signal.getsignal(sig) == signal.SIG_DFL
+    monkeypatch.setattr(sweep_mod, "MetricsWriter", sweep_mod.MetricsWriter.__mro__[1])
+    _, summary, _ = resume_sweep(tmp_path / "SIGTERM", {}, verbose=False)  # on from chunk 3 to the budget's 5
+    assert [(s["env_steps"], "interrupted" in s) for s in summary] == [(5 * CHUNK, False)] * 2
+    assert checkpoint.list_checkpoints(tmp_path / "SIGTERM" / "points" / "1") == [3 * CHUNK, 5 * CHUNK]
+
+
 def test_progress_line_says_time_left_at_the_rate_since_the_compile_chunk():
     """Time left = remaining steps at the wall-clock rate since the first report (hand values)."""
     import io

@@ -237,3 +237,63 @@ def test_fig4_extend_resumes_a_time_limited_pretraining_and_adds_its_wall_time(t
     results.write_text(json.dumps(res))
     with pytest.raises(SystemExit):
         fig4.main(argv + ["--extend"])
+
+
+def test_fig4_a_signal_stop_keeps_a_pretraining_to_extend_and_drops_a_taskid_stage(tmp_path, monkeypatch, capsys):
+    """A sweep that SIGINT/SIGTERM stopped (summary marked interrupted): fig4.py keeps an ours/noinference
+    pretraining there, ends the call before the next stage, and --extend goes on with it; a taskid
+    stage so stopped is not kept, and the next call runs it again (stand-in sweeps and exports)."""
+    import json
+
+    import fig4
+
+    calls = []
+
+    def fake_sweep(kind, interrupted):
+        def run(path_or_dir, *a, **k):
+            name = k["overrides"]["run_name"] if kind == "new" else Path(path_or_dir).name
+            calls.append((kind, name))
+            d = tmp_path / "out" / "runs" / name
+            (d / "points" / "0").mkdir(parents=True, exist_ok=True)
+            return d, [{"point": {"alpha2": a2, "alpha3": 0.05, "seed": 0}, "env_steps": 100,
+                        **({"interrupted": True} if interrupted else {})} for a2 in (0.01, 0.0)], None
+        return run
+
+    def fake_export(run_dir, dest):
+        (dest / "points" / "0").mkdir(parents=True)
+        (dest / "points" / "0" / "skills.json").write_text("{}")
+        return dest
+
+    monkeypatch.setattr(fig4.export, "export_skills", fake_export)
+    monkeypatch.setattr(fig4.export, "copy_logs", lambda *a, **k: None)
+    argv = ["--family", "pointmass", "--out", str(tmp_path / "out"), "--stages", "pretrain", "--seeds", "0",
+            "--cache", "", "--pre-set", "total_env_steps=1000"]
+    results = tmp_path / "out" / "fig4-results.json"
+    monkeypatch.setattr(fig4, "run_sweep", fake_sweep("new", True))
+    monkeypatch.setattr(fig4, "resume_sweep", fake_sweep("resume", False))
+    fig4.main(argv)
+    assert calls == [("new", "pointmass-pre")]  # stopped: taskid waits
+    assert list(json.loads(results.read_text())["pretrain"]) == ["pointmass-pre"]
+    assert "stopped by a signal; the next stage waits" in capsys.readouterr().out
+    fig4.main(argv + ["--extend"])  # goes on with it (to the end here), then taskid, which a signal stops
+    assert calls[1:] == [("resume", "pointmass-pre"), ("new", "pointmass-pre-taskid")]
+    assert list(json.loads(results.read_text())["pretrain"]) == ["pointmass-pre"]  # the stopped taskid not kept
+    assert "pointmass-pre-taskid: stopped by a signal; not kept" in capsys.readouterr().out
+    monkeypatch.setattr(fig4, "run_sweep", fake_sweep("new", False))
+    fig4.main(argv)
+    assert calls[3:] == [("new", "pointmass-pre-taskid")]  # runs again; the first stage kept
+    assert list(json.loads(results.read_text())["pretrain"]) == ["pointmass-pre", "pointmass-pre-taskid"]
+
+
+def test_qbias_discounted_returns_and_bias_by_hand():
+    """qbias.discounted_returns against hand sums (γ = 0.5, a terminal cutting one episode) and
+    bias_stats' mean difference, standard error and relative bias on two hand-built episodes."""
+    import qbias
+
+    r = np.array([[1.0, 2.0, 4.0], [1.0, 1.0, 1.0]])
+    live = np.array([[1.0, 1.0, 1.0], [1.0, 1.0, 0.0]])  # episode 1 ended at its 2nd step
+    g = qbias.discounted_returns(r, 0.5, live)
+    np.testing.assert_allclose(g, [[1 + 0.5 * 2 + 0.25 * 4, 2 + 0.5 * 4, 4.0], [1 + 0.5 * 1, 1.0, 0.0]])
+    s = qbias.bias_stats(np.array([5.0, 3.0]), np.array([3.0, 2.0]))
+    assert s["q"] == 4.0 and s["g"] == 2.5 and s["bias"] == 1.5
+    assert s["bias_se"] == pytest.approx(np.std([2.0, 1.0], ddof=1) / np.sqrt(2)) and s["rel"] == pytest.approx(0.6)

@@ -25,7 +25,9 @@ export still there) is not run again, so ``--stages pretrain-ours``, ``--stages 
 on (calls with the same ``--out``) split the work. ``--extend`` goes on with an ours/noinference
 pretraining that its ``time_limit_s`` stopped (a device call is short): its sweep resumes from the
 points' checkpoints (`skill_mjx.sweep.resume_sweep`, the run folder must still be there) for another
-``time_limit_s``, up to ``total_env_steps``, and is exported again; taskid then pretrains for the env
+``time_limit_s``, up to ``total_env_steps``, and is exported again (a pretraining that SIGINT/SIGTERM stopped, e.g.
+``fig4_gpu.sh``'s ``STOP_S``, is saved where it stopped and extended the same way; the call then ends there; a
+taskid or transfer stage that a signal stops is not kept and runs again on the next call); taskid then pretrains for the env
 steps it reached, so ``--extend`` is refused once taskid has pretrained. Compiled programs go to a persistent XLA cache (``--cache``, default ``<runs>/xla-cache``):
 the ours and noinference transfer sweeps are the same program and compile once.
 Writes ``<out>/fig4-results.json`` (per method and seed: the transfer evaluation curve; per
@@ -161,6 +163,10 @@ def main(argv=None) -> None:
         limited = " (time limit)" if summary[0].get("time_limited") else ""
         return f"{name}: {results['wall_s'][name]:.0f}s, {summary[0].get('env_steps')} env steps a point{limited}"
 
+    def stopped_early(summary: list) -> bool:
+        """A pretraining that its time limit or a signal stopped short of total_env_steps (extendable)."""
+        return bool(summary[0].get("time_limited") or summary[0].get("interrupted"))
+
     def save():
         tmp = path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(results, indent=1))
@@ -172,7 +178,7 @@ def main(argv=None) -> None:
                                         ("pretrain-taskid", f"{fam}-pre-taskid", {"alpha3": alpha3s[:1], "seed": seeds},
                                          {"embedding": "taskid", "alpha2": alpha2})):
         extend = (args.extend and stage == "pretrain-ours" and stage in stages and finished(name) is not None
-                  and results["pretrain"][name][0].get("time_limited"))
+                  and stopped_early(results["pretrain"][name]))
         if extend and f"{fam}-pre-taskid" in results["pretrain"]:
             p.error(f"--extend: taskid has pretrained already, for the env steps {name} reached; extending {name} "
                     "now would give the methods different budgets (start another --out)")
@@ -191,11 +197,14 @@ def main(argv=None) -> None:
         else:
             over = {**pre_over, "run_name": name}
             first = results["pretrain"].get(f"{fam}-pre")
-            if name != f"{fam}-pre" and first and first[0].get("time_limited"):
+            if name != f"{fam}-pre" and first and stopped_early(first):
                 over["total_env_steps"] = first[0]["env_steps"]  # the budget ours and noinference reached
             _set_aside(runs, name)
             run_dir, summary, _ = run_sweep(_sweep_file(runs, name, f"{fam}.yaml", grid, **settings), verbose=False,
                                             run_dir=str(runs), overrides=over)
+        if summary[0].get("interrupted") and stage != "pretrain-ours":
+            print(f"{name}: stopped by a signal; not kept (the next call runs it again)", flush=True)
+            return
         done = record(name, run_dir, t0, summary, before)
         if extend:  # the new export replaces the one it went on from once it is complete
             shutil.rmtree(skills / f"{name}.new", ignore_errors=True)  # left by an extend that died exporting
@@ -210,6 +219,9 @@ def main(argv=None) -> None:
             export.copy_logs(run_dir / "points" / str(i), logs, f"{name}-{i}-")
         save()
         print(f"{done}  " + "  ".join(f"{s['point']}: {s.get('success')}" for s in summary), flush=True)
+        if summary[0].get("interrupted"):  # saved where it stopped: --extend goes on from there
+            print(f"{name}: stopped by a signal; the next stage waits (--extend goes on with this one)", flush=True)
+            return
 
     # 2. transfer: the four methods at one budget, each a vmapped sweep over the seeds
     tcfg = from_dict(tr_over, from_dict(read_file(HERE / f"transfer-{fam}.yaml")))
@@ -234,6 +246,9 @@ def main(argv=None) -> None:
         _set_aside(runs, name)
         run_dir, summary, _ = run_transfer_sweep(tcfg.replace(run_dir=str(runs), run_name=name), fam, method, ckpts,
                                                  seeds, verbose=False)
+        if summary[0].get("interrupted"):
+            print(f"{name}: stopped by a signal; not kept (the next call runs it again)", flush=True)
+            return
         done = record(name, run_dir, t0, summary)
         results["transfer"][method] = [
             {"seed": s["point"]["seed"], "ckpt": s["point"]["ckpt"], "evals": _evals(run_dir / "points" / str(i))}

@@ -159,10 +159,12 @@ def cmd_sweep(args) -> int:
     if args.overrides and args.exp:
         raise ConfigError("key=value settings go with --resume (e.g. total_env_steps=...); a new sweep's are in its file")
     if args.resume:
-        run_dir, _, _ = resume_sweep(args.resume, parse_overrides(args.overrides))
+        run_dir, summary, _ = resume_sweep(args.resume, parse_overrides(args.overrides))
     else:
-        run_dir, _, _ = run_sweep(args.exp)
+        run_dir, summary, _ = run_sweep(args.exp)
     print(f"run folder: {run_dir}")
+    if summary[0].get("interrupted") or summary[0].get("time_limited"):  # stopped early: every point saved there
+        print(f"go on with: python -m skill_mjx sweep --resume {run_dir}")
     return 0
 
 

@@ -338,11 +338,13 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
         ep_return = ts.actor.ep_return + nxt.reward
         ended = nxt.done * (1.0 - nonfinite)  # episodes that finished normally
         per_task = jax.nn.one_hot(task, T) * ended[:, None]  # [E, T]
+        # per env: the chunk adds them up and reduces over the envs once at its end (a reduction
+        # here, every iteration, became one slow multi-output kernel with the auto-reset's selects)
         metrics = {
-            "episodes": jnp.sum(per_task, 0),
-            "return_sum": jnp.sum(per_task * ep_return[:, None], 0),
-            "success_sum": jnp.sum(per_task * nxt.metrics["success"][:, None], 0),
-            "nonfinite": jnp.sum(nonfinite),
+            "episodes": per_task,
+            "return_sum": per_task * ep_return[:, None],
+            "success_sum": per_task * nxt.metrics["success"][:, None],
+            "nonfinite": nonfinite,
         }
         actor = ActorState(
             z=z, z_left=jnp.where(nxt.done > 0, 0, z_left), logb_z=logb_z,
@@ -354,12 +356,14 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
 
     template: dict = {}
 
-    def iteration(ts: TrainState, _):
+    def iteration(carry, _):
         # named scopes (act, act/env, act/insert, learn, learn/sample): the compiled ops' op_name
         # metadata, by which bench/profile_learner.py sorts a device trace's kernels into phases
+        ts, act_total = carry
         key, k_act, k_upd = jax.random.split(ts.key, 3)
         with jax.named_scope("act"):
             ts, act_metrics = act(ts.replace(key=key), k_act)
+            act_total = jax.tree.map(jnp.add, act_total, act_metrics)  # per env, summed over the chunk
         ready = replay.can_sample(ts.replay) & (ts.replay.count >= min_rows)
         with jax.named_scope("learn"):
             if gate == "mask":
@@ -368,17 +372,18 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
                 skip = lambda ts, k: (ts, jax.tree.map(jnp.zeros_like, template["learn"]))  # noqa: E731
                 ts, learn_metrics = jax.lax.cond(ready, updates_block, skip, ts, k_upd)
         ts = ts.replace(iteration=ts.iteration + 1)
-        return ts, (act_metrics, learn_metrics, ready.astype(jnp.float32))
+        return (ts, act_total), (learn_metrics, ready.astype(jnp.float32))
 
     traces = [0]
 
     def chunk(ts: TrainState) -> tuple[TrainState, dict]:
         traces[0] += 1
         template["learn"] = jax.eval_shape(update, ts, ts.key)[1]  # an updates block's metrics: the same tree
-        ts, (act_m, learn_m, ready) = jax.lax.scan(iteration, ts, None, length=config.chunk_iters)
+        act_zero = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(act, ts, ts.key)[1])
+        (ts, act_m), (learn_m, ready) = jax.lax.scan(iteration, (ts, act_zero), None, length=config.chunk_iters)
         n_ready = jnp.maximum(jnp.sum(ready), 1.0)
         out = {k: jnp.sum(jnp.where(ready > 0, v, 0.0)) / n_ready for k, v in learn_m.items()}  # warm-up values unused
-        out.update({k: jnp.sum(v, 0) for k, v in act_m.items()})
+        out.update({k: jnp.sum(v, 0) for k, v in act_m.items()})  # over the envs
         out["learner/ready_frac"] = jnp.mean(ready)
         if axis_name is not None:  # counts add up over shards, learner metrics are already means
             out = {k: jax.lax.psum(v, axis_name) if k in act_m else v for k, v in out.items()}

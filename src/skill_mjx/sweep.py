@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import signal
 import time
 from pathlib import Path
 from typing import Callable
@@ -35,7 +36,7 @@ from skill_mjx.config import ConfigError, check_resume_changes, from_dict, read_
 from skill_mjx.evaluation import make_evaluator
 from skill_mjx.learner import hparams_from, make_train_step
 from skill_mjx.metrics import MetricsWriter, to_python
-from skill_mjx.train import make_run_dir, out_of_time, per_task, write_run_config
+from skill_mjx.train import _StopFlag, make_run_dir, out_of_time, per_task, write_run_config
 
 TRACED = ("alpha1", "alpha2", "alpha3", "lr_policy", "lr_q", "lr_inference", "lr_embedding", "lr_embedding_switch", "tau", "seed")
 
@@ -211,42 +212,59 @@ def run_points(base, configs: list, points: list[dict], env_of: Callable, extras
 
     eval_key = jax.random.PRNGKey(10_000)
     finals = [None] * len(points)
-    t_loop = time.perf_counter()
-    for c in range(start, n_chunks):
-        t0 = time.perf_counter()
-        states, m = step(extras, states)
-        m = jax.device_get(m)
-        dt = time.perf_counter() - t0
-        steps = (c + 1) * per_chunk
-        time_limited = out_of_time(base, t_loop) and c + 1 < n_chunks
-        do_eval = (c + 1) % eval_period == 0 or c + 1 == n_chunks or time_limited
-        ev = jax.device_get(evaluate(extras, states.params, states.norm, eval_key)) if do_eval else None
+
+    def run_eval(steps: int) -> None:
+        ev = jax.device_get(evaluate(extras, states.params, states.norm, eval_key))
         for i in range(len(points)):
-            mi = {k: v[i] for k, v in m.items()}
-            record = to_python({"env_steps": steps, "env_steps_per_s": per_chunk * len(points) / dt,
-                                "return": per_task(mi["return_sum"], mi["episodes"]),
-                                "success": per_task(mi["success_sum"], mi["episodes"]),
-                                **{k: v for k, v in mi.items() if k not in ("return_sum", "success_sum")}})
+            finals[i] = to_python({"env_steps": steps, "success": ev["success"][i], "return": ev["return"][i]})
             if writers:
-                writers[i][0].write(record)
-            if ev is not None:
-                finals[i] = to_python({"env_steps": steps, "success": ev["success"][i], "return": ev["return"][i]})
+                writers[i][1].write(finals[i])
+
+    t_loop = time.perf_counter()
+    time_limited = stopped = False
+    with _StopFlag() as stop:  # SIGINT/SIGTERM: end the running chunk, save every point, return
+        for c in range(start, n_chunks):
+            t0 = time.perf_counter()
+            states, m = step(extras, states)
+            m = jax.device_get(m)
+            dt = time.perf_counter() - t0
+            steps = (c + 1) * per_chunk
+            time_limited = out_of_time(base, t_loop) and c + 1 < n_chunks
+            for i in range(len(points)):
+                mi = {k: v[i] for k, v in m.items()}
+                record = to_python({"env_steps": steps, "env_steps_per_s": per_chunk * len(points) / dt,
+                                    "return": per_task(mi["return_sum"], mi["episodes"]),
+                                    "success": per_task(mi["success_sum"], mi["episodes"]),
+                                    **{k: v for k, v in mi.items() if k not in ("return_sum", "success_sum")}})
                 if writers:
-                    writers[i][1].write(finals[i])
-        if verbose:
-            print(f"[{100 * (c + 1) / n_chunks:5.1f}%] chunk {c + 1}/{n_chunks} | {len(points)} points | "
-                  f"{per_chunk * len(points) / dt:,.0f} env steps/s (all points)", flush=True)
-        if time_limited:
+                    writers[i][0].write(record)
+            stopped = stop.signal is not None and c + 1 < n_chunks
+            if (c + 1) % eval_period == 0 or c + 1 == n_chunks or (time_limited and not stopped):
+                run_eval(steps)
             if verbose:
-                print(f"time limit of {base.time_limit_s:g} s reached after chunk {c + 1} ({steps:,} env steps a point); "
-                      "final evaluation and checkpoints saved", flush=True)
-            break
-        if write and (c + 1) % ckpt_period == 0 and c + 1 < n_chunks:
-            save(c + 1)
-    done = c + 1  # chunks trained: all, or up to the time limit
-    if write:  # a final full-state checkpoint per point
-        save(done)
-    summary = [{"point": p, **(f or {}), **({"time_limited": True} if time_limited else {})}
+                print(f"[{100 * (c + 1) / n_chunks:5.1f}%] chunk {c + 1}/{n_chunks} | {len(points)} points | "
+                      f"{per_chunk * len(points) / dt:,.0f} env steps/s (all points)", flush=True)
+            if stopped or time_limited:
+                break
+            if write and (c + 1) % ckpt_period == 0 and c + 1 < n_chunks:
+                save(c + 1)
+        done = c + 1  # chunks trained: all, or up to the time limit or the signal
+        if write:  # a final full-state checkpoint per point
+            save(done)
+    if stopped:
+        time_limited = False  # the signal's stop, not the clock's
+        if verbose:
+            print(f"stopped by signal {stop.signal} after chunk {done} ({steps:,} env steps a point); checkpoints saved",
+                  flush=True)
+        if stop.signal == signal.SIGINT and (finals[0] is None or finals[0]["env_steps"] != steps):
+            run_eval(steps)  # after the checkpoints, as a run's Ctrl-C stop (SIGTERM exits without it)
+    elif time_limited and verbose:
+        print(f"time limit of {base.time_limit_s:g} s reached after chunk {done} ({steps:,} env steps a point); "
+              "final evaluation and checkpoints saved", flush=True)
+    flags = {"time_limited": True} if time_limited else {"interrupted": True} if stopped else {}
+    # env_steps: trained; eval_env_steps where the newest evaluation is older (a SIGTERM stop)
+    summary = [{"point": p, **(f or {}), "env_steps": steps,
+                **({"eval_env_steps": f["env_steps"]} if f and f["env_steps"] != steps else {}), **flags}
                for p, f in zip(points, finals)]
     if write:
         (run_dir / "points.json").write_text(json.dumps(summary, indent=1))

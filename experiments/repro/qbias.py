@@ -1,0 +1,129 @@
+"""Does the critic over-value its policy? Q(s, a, z, t) against Monte-Carlo returns of π, per task.
+
+    python experiments/repro/qbias.py RUN [RUN ...] [--episodes 32] [--horizon 800] [--at 0,100,200] [--json OUT]
+
+RUN: run folders or exported skill points (`fig4.py`'s DIR/skills/<name>/points/<i>) of α2 = 0 (the
+check leaves out the α2 · log q(z|a, s^H) term of the critic's reward, so a point with α2 > 0 is
+refused). For each task, `episodes` episodes from the env's reset, acting as in training: z ~ p(z|t)
+redrawn every ``z_period`` steps, actions sampled from π(a|s, z). Each step's r̂_t = r_t − α3 log π(a_t|s_t, z_t)
+is the critic's augmented reward (losses.py: the entropy term of the state the transition leaves,
+here one sample of it). The episodes run for `horizon` steps, past the task's episode length: the
+learner bootstraps through the time limit (a truncation is not a terminal), so its Q is the value
+of the task going on. At each step t of --at: the critic's Q(s_t, a_t, z_t, t) against
+G_t = Σ_k γ^k r̂_{t+k} up to the horizon (the part left out is ≤ γ^(horizon − t) · max |Q|, printed as
+`tail`). Reports per task the mean of Q and of G over the episodes, Q − G with its standard error,
+and (Q − G) / |G|. A positive Q − G well beyond its error: the critic over-values the policy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from skill_mjx import load
+from skill_mjx import networks as nw
+
+
+def discounted_returns(r_hat: np.ndarray, gamma: float, live: np.ndarray | None = None) -> np.ndarray:
+    """G_t = Σ_{k ≥ 0} γ^k r̂_{t+k} over the steps given, for every t: r_hat [n, L] -> [n, L].
+
+    live [n, L]: 1 while the episode runs, 0 from the step after a true terminal on (those rewards
+    are not counted)."""
+    r = np.asarray(r_hat, np.float64) * (1.0 if live is None else np.asarray(live, np.float64))
+    g = np.zeros_like(r)
+    acc = np.zeros(r.shape[0])
+    for t in range(r.shape[1] - 1, -1, -1):
+        acc = r[:, t] + gamma * acc
+        g[:, t] = acc
+    return g
+
+
+def rollout(model, task: int, episodes: int, horizon: int, key: jax.Array):
+    """Episodes of π acting as in training: (Q(s_t, a_t) [n, L], r̂ [n, L], live [n, L]) as numpy."""
+    nets, params, norm, env = model.nets, model.params, model.norm, model.env
+    alpha3, z_period = float(model.config.alpha3), int(model.config.z_period)
+    tasks = jnp.full((episodes,), task, jnp.int32)
+    k_reset, k_run = jax.random.split(key)
+    state = jax.vmap(env.reset)(jax.random.split(k_reset, episodes), tasks)
+
+    def body(carry, inp):
+        s, z, alive = carry
+        i, k = inp
+        k_z, k_a = jax.random.split(k)
+        z = jnp.where(i % z_period == 0, nets.embed(params.embedding, tasks).sample(k_z), z)
+        obs = norm.normalize(s.obs)
+        mean, log_std = nets.policy.apply(params.policy, obs, z)
+        a, _, logp = nw.tanh_gaussian_sample(k_a, mean, log_std)
+        q = nets.q_value(params.q, obs, a, z, tasks)
+        nxt = jax.vmap(env.step)(s, a)
+        r_hat = nxt.reward - alpha3 * logp
+        return (nxt, z, alive * (1.0 - nxt.done)), (q, r_hat, alive)
+
+    z0 = jnp.zeros((episodes, model.z_dim))
+    xs = (jnp.arange(horizon), jax.random.split(k_run, horizon))
+    _, (q, r_hat, live) = jax.jit(lambda c, x: jax.lax.scan(body, c, x))((state, z0, jnp.ones(episodes)), xs)
+    return tuple(np.asarray(x).T for x in (q, r_hat, live))  # [L, n] -> [n, L]
+
+
+def bias_stats(q: np.ndarray, g: np.ndarray) -> dict:
+    """Mean Q and G over episodes [n], Q − G with its standard error, (Q − G) / |G|."""
+    d = q - g
+    se = float(np.std(d, ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("nan")
+    return {"q": float(np.mean(q)), "g": float(np.mean(g)), "bias": float(np.mean(d)), "bias_se": se,
+            "rel": float(np.mean(d) / abs(np.mean(g))) if np.mean(g) != 0 else float("nan")}
+
+
+def run_bias(run: Path, episodes: int, horizon: int, at: list[int], seed: int) -> dict:
+    model = load(run)
+    if float(model.config.alpha2) != 0.0:
+        raise SystemExit(f"{run}: alpha2 = {model.config.alpha2}; this check leaves out α2 · log q, so it takes α2 = 0 points")
+    gamma = float(model.config.gamma)
+    out = {}
+    for t, name in enumerate(model.env.task_names):
+        q, r_hat, live = rollout(model, t, episodes, horizon, jax.random.PRNGKey(seed + t))
+        g = discounted_returns(r_hat, gamma, live)
+        tail = gamma ** (horizon - np.asarray(at)) * float(np.max(np.abs(q)))
+        out[name] = {str(s): {**bias_stats(q[:, s], g[:, s]), "tail": float(tl)} for s, tl in zip(at, tail)}
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("runs", nargs="+")
+    p.add_argument("--episodes", type=int, default=32, help="episodes per task")
+    p.add_argument("--horizon", type=int, default=800, help="steps per episode (past the task's episode length)")
+    p.add_argument("--at", default="0,100,200", help="steps t at which Q(s_t, a_t) is compared with G_t")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", help="also write {run: {task: {t: stats}}} to this file")
+    args = p.parse_args(argv)
+    try:
+        at = sorted({int(x) for x in args.at.split(",") if x.strip()})
+    except ValueError:
+        p.error(f"--at takes comma-separated steps, got {args.at!r}")
+    if args.episodes < 2 or args.horizon < 1 or not at or at[0] < 0 or at[-1] >= args.horizon:
+        p.error("need --episodes ≥ 2 and every --at step in [0, --horizon)")
+    rows, report = [], {}
+    for run in map(Path, args.runs):
+        report[str(run)] = res = run_bias(run, args.episodes, args.horizon, at, args.seed)
+        for task, by_t in res.items():
+            for t, s in by_t.items():
+                rows.append(f"| {run} | {task} | {t} | {s['q']:.2f} | {s['g']:.2f} | {s['bias']:+.2f} ± {s['bias_se']:.2f} | "
+                            f"{100 * s['rel']:+.0f} % | {s['tail']:.2g} |")
+                print(rows[-1], flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1))
+    print(f"| run | task | t | Q(s_t, a_t) | G_t (Monte Carlo) | Q − G ± s.e. | (Q − G) / abs(G) | tail ≤ |  "
+          f"({args.episodes} episodes a task, horizon {args.horizon})")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("\n".join(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
