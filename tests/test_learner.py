@@ -217,6 +217,24 @@ def test_bfloat16_compute_matches_float32_and_trains(learner):
         np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(ts16.params))
 
 
+def test_two_critics_train_as_an_ensemble_of_independent_members():
+    """q_critics=2: every online and target critic leaf gets a leading axis of 2, the members start
+    apart (their own init keys) and the target starts as the online critics; a chunk's updates run,
+    finite, and move both members. (The loss's use of their minimum: tests/test_losses.py.)"""
+    cfg = Config(**TINY).replace(q_critics=2)
+    lr = make_train_step(cfg, envs.make(cfg.task), donate=False)
+    ts = lr.init(jax.random.PRNGKey(0), hparams_from(cfg))
+    leaves = jax.tree.leaves(ts.params.q)
+    assert all(x.shape[0] == 2 for x in leaves + jax.tree.leaves(ts.target_q))
+    kernels = [x for x in leaves if x.ndim == 3]
+    assert kernels and all(not np.array_equal(x[0], x[1]) for x in kernels)
+    assert all(np.array_equal(a, b) for a, b in zip(leaves, jax.tree.leaves(ts.target_q)))
+    ts1, m = lr.step(ts)
+    assert int(ts1.updates) > 0 and np.isfinite(float(m["loss/critic"])) and float(m["learner/skipped_updates"]) == 0.0
+    for before, after in zip(leaves, jax.tree.leaves(ts1.params.q)):
+        assert all(not np.array_equal(before[i], after[i]) for i in (0, 1))
+
+
 def test_folded_bias_is_the_same_networks_and_the_same_training(learner):
     """fold_bias=True ([x, 1] @ [W; b]): the same parameter tree and initial values as nn.Dense (the
     `learner` fixture; checkpoints interchangeable), the same outputs and gradients up to float32

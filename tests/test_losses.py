@@ -117,3 +117,39 @@ def test_masked_means_equal_a_loop_of_masked_means(mask):
     g = jax.grad(lambda xs: masked_means(xs, jnp.asarray(mask))[1])([jnp.asarray(r) for r in rows])
     np.testing.assert_allclose(np.asarray(g[1]), mask / max(mask.sum(), 1.0))
     assert not np.any(np.asarray(g[0])) and not np.any(np.asarray(g[2]))
+
+
+def test_two_critics_regress_on_and_climb_their_minimum():
+    """q_critics=2 (clipped double-Q) against the one-critic loss: with critic 1 a copy of critic 0 whose
+    output is 100 higher, the minimum is critic 0 everywhere, so the Retrace targets and the actor's
+    objective are the one-critic loss's; the critic loss is the mean of the two critics' squared errors
+    (critic 1's error is critic 0's + 100), and the mean Q is 50 higher."""
+    cfg1 = Config(seq_len=4, history=2, policy_hidden=(16,), q_hidden=(16,), inference_hidden=(16,),
+                  alpha1=0.1, alpha2=0.1, alpha3=0.1, z_period=4)
+    cfg2 = cfg1.replace(q_critics=2)
+    nets1, nets2 = make_networks(cfg1, _Env), make_networks(cfg2, _Env)
+    assert (nets1.critics, nets2.critics) == (1, 2)
+    k = jax.random.split(jax.random.PRNGKey(3), 5)
+    z0, a0, o0 = jnp.zeros(cfg1.latent_dim), jnp.zeros(ACT), jnp.zeros(OBS)
+    p1 = Params(policy=nets1.policy.init(k[0], o0, z0), q=nets1.q.init(k[1], o0, a0, z0, jnp.zeros(T)),
+                inference=nets1.inference.init(k[2], jnp.zeros((cfg1.history + 1, OBS)), a0),
+                embedding=nets1.embedding.init(k[3], jnp.zeros(T)))
+    shapes2 = jax.eval_shape(nets2.q.init, k[1], o0, a0, z0, jnp.zeros(T))
+
+    def pair(q):  # the ensemble's params: critic 0 = q, critic 1 = q with its output bias + 100
+        hi = jax.tree_util.tree_map_with_path(
+            lambda path, x: x + 100.0 if "Dense_1" in jax.tree_util.keystr(path) and "bias" in jax.tree_util.keystr(path) else x, q)
+        return {"params": {"critics": jax.tree.map(lambda a, b: jnp.stack([a, b]), q["params"], hi["params"])}}
+
+    p2 = p1.replace(q=pair(p1.q))
+    assert jax.tree.map(lambda x: x.shape, p2.q) == jax.tree.map(lambda x: x.shape, shapes2)
+    target1 = jax.tree.map(lambda x: x + 0.01, p1.q)
+    args = (nw.RunningStats.create(OBS), _window(cfg1, k[4]), hparams_from(cfg1), jax.random.PRNGKey(1))
+    _, m1 = make_loss(nets1)(p1, target1, *args)
+    _, m2 = make_loss(nets2)(p2, pair(target1), *args)
+    for name in ("q/target", "loss/actor", "loss/inference", "entropy/policy"):
+        np.testing.assert_allclose(m2[name], m1[name], rtol=1e-5, err_msg=name)
+    np.testing.assert_allclose(m2["q/online"], m1["q/online"] + 50.0, rtol=1e-5)
+    # critic 1's error is e + 100 where critic 0's is e: mean of e² and (e + 100)² = e² + 100 e + 5,000
+    e_mean = m1["q/online"] - m1["q/target"]  # the masked mean of e (both means over the same mask)
+    np.testing.assert_allclose(m2["loss/critic"], m1["loss/critic"] + 100.0 * e_mean + 5000.0, rtol=1e-4)

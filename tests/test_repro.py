@@ -186,6 +186,17 @@ def test_pushstats_distances_by_hand():
     assert s["return"] == pytest.approx((3.0 + 1.0) / 2)
 
 
+def _stub_exports(fig4, monkeypatch):
+    """fig4.py's skills export and log copies as stand-ins: an export is a folder with one point."""
+    def fake_export(run_dir, dest):
+        (dest / "points" / "0").mkdir(parents=True)
+        (dest / "points" / "0" / "skills.json").write_text("{}")
+        return dest
+
+    monkeypatch.setattr(fig4.export, "export_skills", fake_export)
+    monkeypatch.setattr(fig4.export, "copy_logs", lambda *a, **k: None)
+
+
 def test_fig4_extend_resumes_a_time_limited_pretraining_and_adds_its_wall_time(tmp_path, monkeypatch):
     """fig4.py --extend: a pretrain-ours that time_limit_s stopped goes on through resume_sweep (with
     this call's budget settings only), its wall time added to the earlier calls'; without the time
@@ -206,13 +217,7 @@ def test_fig4_extend_resumes_a_time_limited_pretraining_and_adds_its_wall_time(t
                         **({"time_limited": True} if limited else {})} for a2 in (0.01, 0.0)], None
         return run
 
-    def fake_export(run_dir, dest):
-        (dest / "points" / "0").mkdir(parents=True)
-        (dest / "points" / "0" / "skills.json").write_text("{}")
-        return dest
-
-    monkeypatch.setattr(fig4.export, "export_skills", fake_export)
-    monkeypatch.setattr(fig4.export, "copy_logs", lambda *a, **k: None)
+    _stub_exports(fig4, monkeypatch)
     argv = ["--family", "pointmass", "--out", str(tmp_path / "out"), "--stages", "pretrain-ours", "--seeds", "0",
             "--cache", "", "--pre-set", "time_limit_s=5", "total_env_steps=1000"]
     monkeypatch.setattr(fig4, "run_sweep", fake_sweep("new", True))
@@ -259,13 +264,7 @@ def test_fig4_a_signal_stop_keeps_a_pretraining_to_extend_and_drops_a_taskid_sta
                         **({"interrupted": True} if interrupted else {})} for a2 in (0.01, 0.0)], None
         return run
 
-    def fake_export(run_dir, dest):
-        (dest / "points" / "0").mkdir(parents=True)
-        (dest / "points" / "0" / "skills.json").write_text("{}")
-        return dest
-
-    monkeypatch.setattr(fig4.export, "export_skills", fake_export)
-    monkeypatch.setattr(fig4.export, "copy_logs", lambda *a, **k: None)
+    _stub_exports(fig4, monkeypatch)
     argv = ["--family", "pointmass", "--out", str(tmp_path / "out"), "--stages", "pretrain", "--seeds", "0",
             "--cache", "", "--pre-set", "total_env_steps=1000"]
     results = tmp_path / "out" / "fig4-results.json"

@@ -69,6 +69,7 @@ class Config:
     # networks (Table 1)
     policy_hidden: tuple[int, ...] = (100, 100)
     q_hidden: tuple[int, ...] = (200, 200)
+    q_critics: int = 1  # critics; ≥ 2: clipped double-Q (targets and the SVG step use their minimum; TD3/SAC). 1 = the paper's
     inference_hidden: tuple[int, ...] = (100, 100)
     inference_action: bool = True  # q(z|a, s^H) (Eq. 3); False: q(z|s^H), states only (Fig. 1)
     normalize_obs: bool = True
@@ -106,7 +107,7 @@ _CHOICES = {
 }
 _POSITIVE = (
     "total_env_steps", "latent_dim", "temperature", "num_envs", "replay_capacity", "batch_size", "seq_len",
-    "updates_per_iter", "chunk_iters", "target_period", "eval_episodes", "eval_samples", "checkpoint_keep", "lr_policy", "lr_q", "lr_inference",
+    "updates_per_iter", "chunk_iters", "target_period", "q_critics", "eval_episodes", "eval_samples", "checkpoint_keep", "lr_policy", "lr_q", "lr_inference",
 )
 _NON_NEGATIVE = ("devices", "checkpoint_every", "eval_every", "z_period", "episode_length", "place_scale", "history", "learning_starts", "alpha1", "alpha2", "alpha3", "max_grad_norm", "seed", "lr_embedding", "lr_embedding_switch", "time_limit_s", "lr_alpha3")
 

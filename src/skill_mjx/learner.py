@@ -73,7 +73,8 @@ def make_networks(config: Config, env) -> Networks:
     return Networks(
         policy=nw.Policy(config.policy_hidden, env.action_size, dtype=config.compute_dtype, fold_bias=config.fold_bias,
                          std_bound=config.std_bound),
-        q=nw.QNetwork(config.q_hidden, dtype=config.compute_dtype, fold_bias=config.fold_bias),
+        q=(nw.QNetwork(config.q_hidden, dtype=config.compute_dtype, fold_bias=config.fold_bias) if config.q_critics == 1
+           else nw.QEnsemble(config.q_hidden, config.q_critics, dtype=config.compute_dtype, fold_bias=config.fold_bias)),
         inference=nw.Inference(config.inference_hidden, spec.params_size, config.inference_action, dtype=config.compute_dtype,
                                fold_bias=config.fold_bias),
         embedding=nw.Embedding(spec.params_size),

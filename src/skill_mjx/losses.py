@@ -78,8 +78,18 @@ class Networks:
             return Constant(jnp.zeros(onehot.shape[:-1] + (0,)))
         return self.spec.make(self.embedding.apply(params, onehot))
 
-    def q_value(self, params, obs, action, z, task):
+    @property
+    def critics(self) -> int:
+        return self.q.n if isinstance(self.q, nw.QEnsemble) else 1
+
+    def q_members(self, params, obs, action, z, task):
+        """Every critic's Q: [n, ...] with several (Config.q_critics), [...] with one."""
         return self.q.apply(params, obs, action, z, jax.nn.one_hot(task, self.num_tasks))
+
+    def q_value(self, params, obs, action, z, task):
+        """The critic's value: with several critics their minimum (what the targets and the SVG step use)."""
+        q = self.q_members(params, obs, action, z, task)
+        return jnp.min(q, 0) if self.critics > 1 else q
 
     def infer(self, params, segment, action):
         out = self.inference.apply(params, segment, action)
@@ -159,11 +169,15 @@ def make_loss(nets: Networks):
         # gradient at (s, a_new, z_new) (SVG), vmapped over the two parameter sets; without,
         # target Q'(s_{t+1}, a_n) and Q'(s_t, a_t) (Retrace), one parameter set over stacked
         # inputs. Kept apart so that the backward pass runs over the first pair only.
-        q_of = lambda p, o, a, zz: nets.q_value(p, o, a, zz, task)  # noqa: E731
+        # Several critics (Config.q_critics, clipped double-Q): each regresses on one target built from
+        # the target critics' minimum, and the SVG step climbs the online critics' minimum.
+        q_of = lambda p, o, a, zz: nets.q_members(p, o, a, zz, task)  # noqa: E731
         q_online, q_new = jnp.unstack(jax.vmap(q_of)(jax.tree.map(lambda q: jnp.stack([q, sg(q)]), params.q),
                                                      jnp.stack([obs, obs]), jnp.stack([act, a_new]), jnp.stack([z, z_new])))
         v_next, q_target_sa = jnp.unstack(sg(jax.vmap(q_of, in_axes=(None, 0, 0, 0))(
             target_q, jnp.stack([next_obs, obs]), jnp.stack([a_n, act]), jnp.stack([z_v, z]))))
+        if nets.critics > 1:  # [n, B, N] -> [B, N]
+            q_new, v_next, q_target_sa = (jnp.min(x, 0) for x in (q_new, v_next, q_target_sa))
 
         # Inference q(z|a, s^H): one call; its value enters the reward without gradient.
         log_q_live = nets.infer(params.inference, seg, act).log_prob(z)  # [B, N]
@@ -191,8 +205,11 @@ def make_loss(nets: Networks):
         # −log q(z|a, s^H) on replayed segments, Eq. 6) and the metrics' masked means, all in ONE
         # reduction over their stack (one kernel on a GPU instead of one per term). Only the loss
         # rows carry a gradient, each exactly that of its own masked mean.
-        rows = [(q_online - sg(targets)) ** 2, -objective, -log_q_live,
-                sg(q_online), sg(targets), sg(-logp_fresh), sg(emb.entropy()), log_q]
+        critic_sq, q_mean = (q_online - sg(targets)) ** 2, q_online
+        if nets.critics > 1:  # the critics' mean squared error (each its own gradient) and mean Q
+            critic_sq, q_mean = jnp.mean(critic_sq, 0), jnp.mean(q_online, 0)
+        rows = [critic_sq, -objective, -log_q_live,
+                sg(q_mean), sg(targets), sg(-logp_fresh), sg(emb.entropy()), log_q]
         means = masked_means(rows, mask)
         critic, actor, inference = means[0], means[1], means[2]
         total = critic + actor + inference

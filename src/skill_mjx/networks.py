@@ -5,7 +5,7 @@ squashed-Gaussian policy distribution.
   embedding's distribution parameters (A.7.2);
 * policy π_θ(a|s,z): MLP 100-100, ELU, Gaussian mean and log-std, squashed by
   tanh into [-1, 1] (the env scales to actuator limits);
-* Q_ϕ(s,a;z,t): MLP 200-200, ELU, scalar;
+* Q_ϕ(s,a;z,t): MLP 200-200, ELU, scalar (`QEnsemble`: several, for clipped double-Q);
 * inference q_ψ(z|a,s^H): MLP 100-100, ELU, over the flattened segment of H+1
   states and the action, to the embedding class's parameters.
 Observation normalisation (running mean/var) is a separate piece of the
@@ -113,6 +113,22 @@ class QNetwork(nn.Module):
     def __call__(self, obs, action, z, task_onehot):
         x = jnp.concatenate([obs, action, z, task_onehot], -1)
         return MLP(self.hidden, 1, dtype=self.dtype, fold_bias=self.fold_bias)(x)[..., 0]
+
+
+class QEnsemble(nn.Module):
+    """`n` independent critics Q_i(s,a;z,t) -> [n, ...] (Config.q_critics; clipped double-Q reads their
+    minimum). One vmapped module: the members' parameters stacked on a leading axis."""
+
+    hidden: Sequence[int]
+    n: int
+    dtype: str = "float32"
+    fold_bias: bool = False
+
+    @nn.compact
+    def __call__(self, obs, action, z, task_onehot):
+        members = nn.vmap(QNetwork, variable_axes={"params": 0}, split_rngs={"params": True}, in_axes=None,
+                          out_axes=0, axis_size=self.n)
+        return members(self.hidden, self.dtype, self.fold_bias, name="critics")(obs, action, z, task_onehot)
 
 
 class Inference(nn.Module):
