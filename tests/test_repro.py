@@ -296,3 +296,21 @@ def test_qbias_discounted_returns_and_bias_by_hand():
     s = qbias.bias_stats(np.array([5.0, 3.0]), np.array([3.0, 2.0]))
     assert s["q"] == 4.0 and s["g"] == 2.5 and s["bias"] == 1.5
     assert s["bias_se"] == pytest.approx(np.std([2.0, 1.0], ddof=1) / np.sqrt(2)) and s["rel"] == pytest.approx(0.6)
+
+
+def test_qbias_reads_the_tuned_alpha3_from_the_log(tmp_path):
+    """qbias.alpha3_in_effect: the config's α3 when fixed; under the tuned α3 the last logged
+    learner/alpha3 (the export's metrics.jsonl), and a named refusal when none is logged."""
+    import json
+    import types
+
+    import qbias
+
+    fixed = types.SimpleNamespace(config=types.SimpleNamespace(alpha3=0.01, lr_alpha3=0.0))
+    tuned = types.SimpleNamespace(config=types.SimpleNamespace(alpha3=0.01, lr_alpha3=0.001))
+    assert qbias.alpha3_in_effect(fixed, tmp_path) == 0.01
+    with pytest.raises(SystemExit, match="logs no learner/alpha3"):
+        qbias.alpha3_in_effect(tuned, tmp_path)
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in (
+        {"env_steps": 1, "learner/alpha3": 0.02}, {"env_steps": 2, "learner/alpha3": 0.05}, {"env_steps": 3})))
+    assert qbias.alpha3_in_effect(tuned, tmp_path) == 0.05

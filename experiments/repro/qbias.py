@@ -7,7 +7,7 @@ check leaves out the α2 · log q(z|a, s^H) term of the critic's reward, so a po
 refused). For each task, `episodes` episodes from the env's reset, acting as in training: z ~ p(z|t)
 redrawn every ``z_period`` steps, actions sampled from π(a|s, z). Each step's r̂_t = r_t − α3 log π(a_t|s_t, z_t)
 is the critic's augmented reward (losses.py: the entropy term of the state the transition leaves,
-here one sample of it). The episodes run for `horizon` steps, past the task's episode length: the
+here one sample of it; under the tuned α3 the last logged value). The episodes run for `horizon` steps, past the task's episode length: the
 learner bootstraps through the time limit (a truncation is not a terminal), so its Q is the value
 of the task going on. At each step t of --at: the critic's Q(s_t, a_t, z_t, t) against
 G_t = Σ_k γ^k r̂_{t+k} up to the horizon (the part left out is ≤ γ^(horizon − t) · max |Q|, printed as
@@ -28,6 +28,7 @@ import numpy as np
 
 from skill_mjx import load
 from skill_mjx import networks as nw
+from skill_mjx.metrics import read_jsonl
 
 
 def discounted_returns(r_hat: np.ndarray, gamma: float, live: np.ndarray | None = None) -> np.ndarray:
@@ -44,10 +45,20 @@ def discounted_returns(r_hat: np.ndarray, gamma: float, live: np.ndarray | None 
     return g
 
 
-def rollout(model, task: int, episodes: int, horizon: int, key: jax.Array):
+def alpha3_in_effect(model, run: Path) -> float:
+    """The run's α3: the config's, or under the tuned α3 (lr_alpha3 > 0) its last logged value."""
+    if float(model.config.lr_alpha3) <= 0:
+        return float(model.config.alpha3)
+    rows = [r for r in read_jsonl(run / "metrics.jsonl") if "learner/alpha3" in r] if (run / "metrics.jsonl").exists() else []
+    if not rows:
+        raise SystemExit(f"{run}: α3 is tuned (lr_alpha3 = {model.config.lr_alpha3}) and metrics.jsonl logs no learner/alpha3")
+    return float(rows[-1]["learner/alpha3"])
+
+
+def rollout(model, task: int, episodes: int, horizon: int, key: jax.Array, alpha3: float):
     """Episodes of π acting as in training: (Q(s_t, a_t) [n, L], r̂ [n, L], live [n, L]) as numpy."""
     nets, params, norm, env = model.nets, model.params, model.norm, model.env
-    alpha3, z_period = float(model.config.alpha3), int(model.config.z_period)
+    z_period = int(model.config.z_period)
     tasks = jnp.full((episodes,), task, jnp.int32)
     k_reset, k_run = jax.random.split(key)
     state = jax.vmap(env.reset)(jax.random.split(k_reset, episodes), tasks)
@@ -83,10 +94,10 @@ def run_bias(run: Path, episodes: int, horizon: int, at: list[int], seed: int) -
     model = load(run)
     if float(model.config.alpha2) != 0.0:
         raise SystemExit(f"{run}: alpha2 = {model.config.alpha2}; this check leaves out α2 · log q, so it takes α2 = 0 points")
-    gamma = float(model.config.gamma)
+    gamma, alpha3 = float(model.config.gamma), alpha3_in_effect(model, run)
     out = {}
     for t, name in enumerate(model.env.task_names):
-        q, r_hat, live = rollout(model, t, episodes, horizon, jax.random.PRNGKey(seed + t))
+        q, r_hat, live = rollout(model, t, episodes, horizon, jax.random.PRNGKey(seed + t), alpha3)
         g = discounted_returns(r_hat, gamma, live)
         tail = gamma ** (horizon - np.asarray(at)) * float(np.max(np.abs(q)))
         out[name] = {str(s): {**bias_stats(q[:, s], g[:, s]), "tail": float(tl)} for s, tl in zip(at, tail)}
