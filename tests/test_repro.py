@@ -314,3 +314,19 @@ def test_qbias_reads_the_tuned_alpha3_from_the_log(tmp_path):
     (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in (
         {"env_steps": 1, "learner/alpha3": 0.02}, {"env_steps": 2, "learner/alpha3": 0.05}, {"env_steps": 3})))
     assert qbias.alpha3_in_effect(tuned, tmp_path) == 0.05
+
+
+def test_qbias_segments_are_the_learners_segments():
+    """qbias's rolling inference segments of an episode from its reset equal `losses.segments` of a
+    replay window holding that episode after H rows of an earlier one (padded with the reset state)."""
+    import jax.numpy as jnp
+
+    import qbias
+    from skill_mjx.losses import segments
+
+    H, N = 3, 6
+    x = jnp.arange(N * 2, dtype=jnp.float32).reshape(N, 2) + 1.0  # the episode's states s_0..s_5
+    window = jnp.concatenate([-jnp.ones((H, 2)), x])  # H rows of the episode before, then this one
+    ep_step = jnp.concatenate([jnp.arange(40, 40 + H), jnp.arange(N)])
+    np.testing.assert_array_equal(qbias.rolling_segments(x, H), segments(window, ep_step, H, N))
+    np.testing.assert_array_equal(qbias.rolling_segments(x, H)[1], [x[0], x[0], x[0], x[1]])  # by hand

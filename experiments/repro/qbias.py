@@ -2,10 +2,10 @@
 
     python experiments/repro/qbias.py RUN [RUN ...] [--episodes 32] [--horizon 800] [--at 0,100,200] [--json OUT]
 
-RUN: run folders or exported skill points (`fig4.py`'s DIR/skills/<name>/points/<i>) of α2 = 0 (the
-check leaves out the α2 · log q(z|a, s^H) term of the critic's reward, so a point with α2 > 0 is
-refused). For each task, `episodes` episodes from the env's reset, acting as in training: z ~ p(z|t)
-redrawn every ``z_period`` steps, actions sampled from π(a|s, z). Each step's r̂_t = r_t − α3 log π(a_t|s_t, z_t)
+RUN: run folders or exported skill points (`fig4.py`'s DIR/skills/<name>/points/<i>). For each
+task, `episodes` episodes from the env's reset, acting as in training: z ~ p(z|t) redrawn every
+``z_period`` steps, actions sampled from π(a|s, z). Each step's
+r̂_t = r_t + α2 log q(z_t|a_t, s^H_t) − α3 log π(a_t|s_t, z_t)
 is the critic's augmented reward (losses.py: the entropy term of the state the transition leaves,
 here one sample of it; under the tuned α3 the last logged value). The episodes run for `horizon` steps, past the task's episode length: the
 learner bootstraps through the time limit (a truncation is not a terminal), so its Q is the value
@@ -55,8 +55,22 @@ def alpha3_in_effect(model, run: Path) -> float:
     return float(rows[-1]["learner/alpha3"])
 
 
-def rollout(model, task: int, episodes: int, horizon: int, key: jax.Array, alpha3: float):
-    """Episodes of π acting as in training: (Q(s_t, a_t) [n, L], r̂ [n, L], live [n, L]) as numpy."""
+def shift_in(seg: jax.Array, obs: jax.Array) -> jax.Array:
+    """The inference segment s^H one step on: [n, H+1, obs] drops its oldest state, takes `obs` [n, obs]."""
+    return jnp.concatenate([seg[:, 1:], obs[:, None]], 1)
+
+
+def rolling_segments(obs: jax.Array, history: int) -> jax.Array:
+    """Segments s^H_t of one episode's states obs [L, obs] from its reset: [L, H+1, obs], the states
+    before the first padded with it (as `losses.segments` does)."""
+    seg0 = jnp.repeat(obs[None, :1], history + 1, axis=1)  # [1, H+1, obs]
+    _, segs = jax.lax.scan(lambda sg, o: (shift_in(sg, o[None]),) * 2, seg0, obs)
+    return segs[:, 0]
+
+
+def rollout(model, task: int, episodes: int, horizon: int, key: jax.Array, alpha2: float, alpha3: float):
+    """Episodes of π acting as in training: (Q(s_t, a_t) [n, L], r̂ [n, L], live [n, L]) as numpy, with
+    r̂_t = r_t + α2 log q(z_t|a_t, s^H_t) − α3 log π(a_t|s_t, z_t)."""
     nets, params, norm, env = model.nets, model.params, model.norm, model.env
     z_period = int(model.config.z_period)
     tasks = jnp.full((episodes,), task, jnp.int32)
@@ -64,21 +78,24 @@ def rollout(model, task: int, episodes: int, horizon: int, key: jax.Array, alpha
     state = jax.vmap(env.reset)(jax.random.split(k_reset, episodes), tasks)
 
     def body(carry, inp):
-        s, z, alive = carry
+        s, z, alive, seg = carry
         i, k = inp
         k_z, k_a = jax.random.split(k)
         z = jnp.where(i % z_period == 0, nets.embed(params.embedding, tasks).sample(k_z), z)
         obs = norm.normalize(s.obs)
+        seg = shift_in(seg, obs)  # [s_{t-H}, …, s_t], padded with the reset state
         mean, log_std = nets.policy.apply(params.policy, obs, z)
         a, _, logp = nw.tanh_gaussian_sample(k_a, mean, log_std)
         q = nets.q_value(params.q, obs, a, z, tasks)
+        log_q = nets.infer(params.inference, seg, a).log_prob(z) if alpha2 else 0.0
         nxt = jax.vmap(env.step)(s, a)
-        r_hat = nxt.reward - alpha3 * logp
-        return (nxt, z, alive * (1.0 - nxt.done)), (q, r_hat, alive)
+        r_hat = nxt.reward + alpha2 * log_q - alpha3 * logp
+        return (nxt, z, alive * (1.0 - nxt.done), seg), (q, r_hat, alive)
 
     z0 = jnp.zeros((episodes, model.z_dim))
+    seg0 = jnp.repeat(norm.normalize(state.obs)[:, None], nets.history + 1, axis=1)
     xs = (jnp.arange(horizon), jax.random.split(k_run, horizon))
-    _, (q, r_hat, live) = jax.jit(lambda c, x: jax.lax.scan(body, c, x))((state, z0, jnp.ones(episodes)), xs)
+    _, (q, r_hat, live) = jax.jit(lambda c, x: jax.lax.scan(body, c, x))((state, z0, jnp.ones(episodes), seg0), xs)
     return tuple(np.asarray(x).T for x in (q, r_hat, live))  # [L, n] -> [n, L]
 
 
@@ -92,12 +109,10 @@ def bias_stats(q: np.ndarray, g: np.ndarray) -> dict:
 
 def run_bias(run: Path, episodes: int, horizon: int, at: list[int], seed: int) -> dict:
     model = load(run)
-    if float(model.config.alpha2) != 0.0:
-        raise SystemExit(f"{run}: alpha2 = {model.config.alpha2}; this check leaves out α2 · log q, so it takes α2 = 0 points")
-    gamma, alpha3 = float(model.config.gamma), alpha3_in_effect(model, run)
+    gamma, alpha2, alpha3 = float(model.config.gamma), float(model.config.alpha2), alpha3_in_effect(model, run)
     out = {}
     for t, name in enumerate(model.env.task_names):
-        q, r_hat, live = rollout(model, t, episodes, horizon, jax.random.PRNGKey(seed + t), alpha3)
+        q, r_hat, live = rollout(model, t, episodes, horizon, jax.random.PRNGKey(seed + t), alpha2, alpha3)
         g = discounted_returns(r_hat, gamma, live)
         tail = gamma ** (horizon - np.asarray(at)) * float(np.max(np.abs(q)))
         out[name] = {str(s): {**bias_stats(q[:, s], g[:, s]), "tail": float(tl)} for s, tl in zip(at, tail)}
