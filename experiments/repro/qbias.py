@@ -109,6 +109,8 @@ def bias_stats(q: np.ndarray, g: np.ndarray) -> dict:
 
 def run_bias(run: Path, episodes: int, horizon: int, at: list[int], seed: int) -> dict:
     model = load(run)
+    if getattr(model, "kind", "") == "transfer":
+        raise SystemExit(f"{run} is a transfer run; qbias checks a pretraining run's critic")
     gamma, alpha2, alpha3 = float(model.config.gamma), float(model.config.alpha2), alpha3_in_effect(model, run)
     out = {}
     for t, name in enumerate(model.env.task_names):
