@@ -547,17 +547,18 @@ def measure_learner(job: dict, out: Out, deadline: float) -> None:
     """Our update alone: a 16-env null env (free steps) and `updates_per_iter` updates per
     iteration, replay pre-filled by warm-up chunks before timing."""
     env = null_env()
-    variants = [tuple(v) for v in job.get("variants", [("float32", False)])]  # (compute_dtype, fold_bias)
-    for B, (dtype, fold) in [(B, v) for B in job["batches"] for v in variants]:
+    # (compute_dtype, fold_bias[, q_critics])
+    variants = [(*v, 1)[:3] for v in map(tuple, job.get("variants", [("float32", False)]))]
+    for B, (dtype, fold, critics) in [(B, v) for B in job["batches"] for v in variants]:
         rec = {"kind": "learner", "batch": B, "seq_len": SEQ_LEN, "envs": 16, "updates_per_iter": job["updates_per_iter"],
                "chunk_iters": job["chunk_iters"], "obs_size": env.obs_size, "action_size": env.action_size,
-               "compute_dtype": dtype, "fold_bias": fold}
+               "compute_dtype": dtype, "fold_bias": fold, **({"q_critics": critics} if critics > 1 else {})}
         if time.perf_counter() > deadline - 5:
             out.emit({**rec, "skipped": "job deadline"})
             continue
         try:
             cfg = bench_config("null", 16, B, job["updates_per_iter"], job["chunk_iters"], learning_starts=0, compute_dtype=dtype,
-                               fold_bias=fold)
+                               fold_bias=fold, q_critics=critics)
             run_learner(cfg, env, out, rec, job["measure_s"], deadline)
         except Exception as e:  # noqa: BLE001
             out.emit({**rec, "error": f"{type(e).__name__}: {str(e)[:400]}"})
@@ -870,9 +871,10 @@ def plan(args, existing_done: set[str], tasks_known: list[str] | None) -> tuple[
              "envs": sizes[0], "rrs": rrs, "chunk_iters": C, "measure_s": measure_s, "est_s": 60 if quick else 240})
     if "learner" in sections:
         add({"id": "learner", "type": "learner", "batches": [16, 64] if quick else [256, 4096], "updates_per_iter": 5 if quick else 50,
-             # (Config.compute_dtype, Config.fold_bias) side by side: full vs mixed precision, bias folded into the matmul
-             "variants": [("float32", False), ("float32", True), ("bfloat16", False)],
-             "chunk_iters": 4 if quick else 10, "measure_s": measure_s, "est_s": 100 if quick else 300})  # H100: 4 rows > 128 s
+             # (Config.compute_dtype, Config.fold_bias[, Config.q_critics]) side by side: full vs mixed precision,
+             # bias folded into the matmul, two critics (clipped double-Q)
+             "variants": [("float32", False), ("float32", True), ("bfloat16", False), ("float32", False, 2)],
+             "chunk_iters": 4 if quick else 10, "measure_s": measure_s, "est_s": 120 if quick else 360})  # H100: 4 rows > 128 s
 
     def family_jobs(fam):
         task = FAMILY_TASK.get(fam, fam)
@@ -972,7 +974,8 @@ def code_version() -> str:
 
 def _variant(r: dict) -> str:
     """A learner record's network variant: its hidden layers' dtype, and whether biases are folded."""
-    return r.get("compute_dtype", "float32") + (", bias folded" if r.get("fold_bias") else "")
+    return (r.get("compute_dtype", "float32") + (", bias folded" if r.get("fold_bias") else "")
+            + (f", {r['q_critics']} critics" if r.get("q_critics", 1) > 1 else ""))
 
 
 def record_key(r: dict) -> str:
@@ -984,6 +987,8 @@ def record_key(r: dict) -> str:
         parts.append(r["compute_dtype"])
     if r.get("fold_bias"):
         parts.append("fold_bias")
+    if r.get("q_critics", 1) > 1:
+        parts.append(f"critics{r['q_critics']}")
     return "|".join("" if p is None else str(p) for p in parts)
 
 
@@ -1264,7 +1269,8 @@ def render_markdown(data: dict) -> str:
     if lr:
         ncols = _table_head(L, "Learner alone (replay pre-filled)", [
             "batch × N", "hidden layers", "updates/s", "sampled transitions/s", "compile s", "peak memory", "target"])
-        for r in sorted(lr, key=lambda r: (r["batch"], r.get("compute_dtype", "float32") != "float32", bool(r.get("fold_bias")))):
+        for r in sorted(lr, key=lambda r: (r["batch"], r.get("compute_dtype", "float32") != "float32", bool(r.get("fold_bias")),
+                                           r.get("q_critics", 1))):
             dt = _variant(r)
             if r.get("error") or r.get("skipped"):
                 L.append(_error_row([f"{r['batch']}×{r['seq_len']}", dt], r.get("error") or r.get("skipped"), ncols))
@@ -1283,7 +1289,8 @@ def render_markdown(data: dict) -> str:
                  "a negligible share; Table 1 networks (policy 100-100, Q 200-200, inference 100-100 over H+1 = 6 states), "
                  "Retrace over N = 10, Adam, Polyak target. Hidden layers bfloat16: `compute_dtype=bfloat16`, mixed "
                  "precision (parameters, output layers, losses and Adam in float32). Bias folded: `fold_bias=true`, each "
-                 "layer's bias inside its matmul (`networks.FoldedDense`: the same parameters, no bias-gradient reduction).")
+                 "layer's bias inside its matmul (`networks.FoldedDense`: the same parameters, no bias-gradient reduction). "
+                 "2 critics: `q_critics=2`, clipped double-Q (`networks.QEnsemble`).")
         L.append("")
 
     # ablations: the speed choices, side by side in one process

@@ -142,6 +142,8 @@ def test_every_benchmark_table_row_has_its_headers_cell_count():
         dict(kind="brax", task="pointmass-leftright", envs=64, batch_transitions=100, grad_updates_per_step=2, rr=3.1, error="boom"),
         dict(kind="learner", batch=256, seq_len=10, error="out of memory"),
         dict(kind="learner", batch=512, seq_len=10, skipped="no time left", compute_dtype="bfloat16"),
+        dict(kind="learner", batch=256, seq_len=10, q_critics=2, updates_per_s=2000.0, sampled_transitions_per_s=5.12e6,
+             compile_s=12.0, peak_bytes=2**30),
         dict(kind="ablation", what="gate", variant="mask", task="pointmass-4goal", envs=4, error="bad"),
         dict(kind="solve", method="ours", envs=16, error="diverged"),
         dict(kind="xla", of="raw", what="xla_flags", variant="default", xla_flags="", task="pointmass-leftright", envs=64,
@@ -168,6 +170,11 @@ def test_every_benchmark_table_row_has_its_headers_cell_count():
     xla = next(t for h, t in tables.items() if "XLA_FLAGS" in h)
     assert any("| default | — | pointmass-leftright | 64 | 1 M | 400 k | 0.40 |" in r for r in xla), xla
     assert any(r.startswith("| while+conditional |") and "INTERNAL: graph" in r for r in xla), xla
+    learner = next(t for h, t in tables.items() if "hidden layers" in h)
+    assert any(r.startswith("| 256×10 | float32, 2 critics | 2 k | 5.12 M |") for r in learner), learner
+    # a critics variant is a record of its own: merged runs keep it apart from the one-critic row
+    one, two = (bench.record_key(dict(kind="learner", batch=256, seq_len=10, **kw)) for kw in ({}, {"q_critics": 2}))
+    assert one != two and two.endswith("critics2")
 
 
 def test_bench_plan_follows_families_sections_and_inline(monkeypatch, tmp_path):
