@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import yaml
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 import soak
@@ -618,6 +618,10 @@ def _is_invalid(argv) -> bool:
 
 @settings(FUZZ, max_examples=150)
 @given(argv=invalid_argv())
+# found by this test in a CI run of session 34: an argument holding U+0085 (NEL), a line break to
+# str.splitlines(), split argparse's one-line error in two (cli.single_line escapes line breaks now)
+@example(argv=["pretrain", "--task", "pointmass-leftright", "_=1", "-\x85"])
+@example(argv=["pretrain", "--task", "pointmass-leftright", "bad\u2028key=1"])
 def test_fuzz_cli_invalid_input_in_process(argv):
     assume(_is_invalid(argv))
     with tempfile.TemporaryDirectory() as d:

@@ -60,7 +60,7 @@ def start_processes(argv: list[str]) -> int | None:
         if command == "pretrain":
             distributed.initialize()
     except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {single_line(e)}", file=sys.stderr)
         return 2
     return None
 
@@ -168,6 +168,15 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+_LINE_BREAKS = "\n\r\v\f\x1c\x1d\x1e\x85\u2028\u2029"  # what str.splitlines() splits at
+
+
+def single_line(error) -> str:
+    """An error's text on one line: line-break characters from user input (an argument, a file name)
+    shown as escapes, so the CLI's error is always the one line it promises."""
+    return "".join(repr(c)[1:-1] if c in _LINE_BREAKS else c for c in str(error))
+
+
 class _Parser(argparse.ArgumentParser):
     """Bad arguments (e.g. an override that starts with '-') end in the CLI's one error line, not
     argparse's usage text and SystemExit."""
@@ -208,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = parser.parse_args(argv)
     except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {single_line(e)}", file=sys.stderr)
         return 2
     from skill_mjx import envs
 
@@ -232,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             return args.func(args)
         except (ConfigError, UnknownTaskError, TaskOptionError, CheckpointError, UnsafeSceneError, OSError) as e:  # OSError: e.g. a full disk
-            print(f"error: {e}", file=sys.stderr)
+            print(f"error: {single_line(e)}", file=sys.stderr)
             return 2
         except KeyboardInterrupt:  # Ctrl-C outside the training loop (the loop itself saves and exits 0)
             print(f"interrupted: {args.command} stopped outside its training loop; "
