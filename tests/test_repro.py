@@ -330,3 +330,15 @@ def test_qbias_segments_are_the_learners_segments():
     ep_step = jnp.concatenate([jnp.arange(40, 40 + H), jnp.arange(N)])
     np.testing.assert_array_equal(qbias.rolling_segments(x, H), segments(window, ep_step, H, N))
     np.testing.assert_array_equal(qbias.rolling_segments(x, H)[1], [x[0], x[0], x[0], x[1]])  # by hand
+
+
+def test_evalstats_window_means_max_and_nonzero_by_hand():
+    """evalstats.stats on two points' hand-made evaluations: per-window means over points, the largest
+    evaluation with its point and step, the nonzero count."""
+    import evalstats
+
+    a = [{"env_steps": 500, "success": [0.0, 0.5]}, {"env_steps": 1500, "success": [0.25, 0.0]}]
+    b = [{"env_steps": 900, "success": [0.5, 0.0]}, {"env_steps": 1900, "success": [0.0, 0.0]}]
+    s0, s1 = evalstats.stats([a, b], window=1000)
+    assert s0["window_means"] == {0: 0.25, 1000: 0.125} and s0["max"] == (0.5, 1, 900)
+    assert (s0["nonzero"], s0["evaluations"]) == (2, 4) and (s1["nonzero"], s1["max"]) == (1, (0.5, 0, 500))

@@ -380,7 +380,7 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
     def chunk(ts: TrainState) -> tuple[TrainState, dict]:
         traces[0] += 1
         template["learn"] = jax.eval_shape(update, ts, ts.key)[1]  # an updates block's metrics: the same tree
-        act_zero = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(act, ts, ts.key)[1])
+        act_zero = jax.tree.map(jnp.zeros_like, jax.eval_shape(act, ts, ts.key)[1])  # as the learn metrics' template
         (ts, act_m), (learn_m, ready) = jax.lax.scan(iteration, (ts, act_zero), None, length=config.chunk_iters)
         n_ready = jnp.maximum(jnp.sum(ready), 1.0)
         out = {k: jnp.sum(jnp.where(ready > 0, v, 0.0)) / n_ready for k, v in learn_m.items()}  # warm-up values unused

@@ -252,7 +252,6 @@ def run_points(base, configs: list, points: list[dict], env_of: Callable, extras
         if write:  # a final full-state checkpoint per point
             save(done)
     if stopped:
-        time_limited = False  # the signal's stop, not the clock's
         if verbose:
             print(f"stopped by signal {stop.signal} after chunk {done} ({steps:,} env steps a point); checkpoints saved",
                   flush=True)
@@ -261,7 +260,7 @@ def run_points(base, configs: list, points: list[dict], env_of: Callable, extras
     elif time_limited and verbose:
         print(f"time limit of {base.time_limit_s:g} s reached after chunk {done} ({steps:,} env steps a point); "
               "final evaluation and checkpoints saved", flush=True)
-    flags = {"time_limited": True} if time_limited else {"interrupted": True} if stopped else {}
+    flags = {"interrupted": True} if stopped else {"time_limited": True} if time_limited else {}  # a signal's stop first
     # env_steps: trained; eval_env_steps where the newest evaluation is older (a SIGTERM stop)
     summary = [{"point": p, **(f or {}), "env_steps": steps,
                 **({"eval_env_steps": f["env_steps"]} if f and f["env_steps"] != steps else {}), **flags}
