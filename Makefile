@@ -36,6 +36,7 @@ help:
 	@echo "make sweep EXP=experiments/<sweep>.yaml | RUN=<sweep dir> [ARGS='total_env_steps=N time_limit_s=S']   (go on with it)"
 	@echo "make export RUN=<run or sweep dir> TO=<new dir>   (skills without replay, for CKPT=)"
 	@echo "make test            CPU test suite"
+	@echo "make fuzz            the fuzz tests with fresh random examples (make test draws fixed ones)"
 	@echo "make test-profile    the suite from an empty compile cache, with each test's CPU-seconds"
 	@echo "make video TASK=...  render a rollout to runs/videos/<task>.gif"
 
@@ -56,6 +57,11 @@ test: $(STAMP)
 
 # The suite from an empty compile cache (as CI runs it), with the CPU-seconds of every test
 # (tests/cpuprof.py): per file and the largest tests, printed at the end.
+# The fuzz tests with fresh random examples each run (`make test` draws the same ones every run).
+.PHONY: fuzz
+fuzz: $(STAMP)
+	HYPOTHESIS_PROFILE=explore $(PY) -m pytest tests/test_faults.py -k fuzz $(XDIST)
+
 .PHONY: test-profile
 test-profile: $(STAMP)
 	cache=$$(mktemp -d) && JAX_COMPILATION_CACHE_DIR=$$cache PYTHONPATH=tests $(PY) -m pytest tests -p cpuprof $(XDIST); \

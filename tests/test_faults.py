@@ -514,6 +514,9 @@ def _config_or_config_error(make):
     return cfg
 
 
+# The examples come from the hypothesis profile that conftest.py loads: "ci" (the default) draws the same
+# examples every run, so a CI run cannot fail on a draw the previous run did not make;
+# HYPOTHESIS_PROFILE=explore draws new random ones each run (`make fuzz`), to look for new failures.
 FUZZ = settings(deadline=None, database=None, suppress_health_check=list(HealthCheck))
 
 
@@ -628,6 +631,18 @@ def test_fuzz_cli_invalid_input_in_process(argv):
         runs = Path(d) / "runs"
         rc, out, err = in_process_cli(*argv, f"run_dir={runs}")
         assert rc == 2 and one_line(err).startswith("error: ") and not runs.exists(), (argv, out, err)
+
+
+def test_cli_checkpoint_warning_stays_one_line(monkeypatch):
+    """A checkpoint warning quoting user input with a line-break character (a folder name holding
+    U+0085 or a newline) is printed as one `warning:` line, escaped as the CLI's errors are."""
+    def warn_and_finish(args):
+        warnings.warn(checkpoint.CheckpointWarning(f"checkpoint 120 of {args.run} is corrupt; falling back to 100"))
+        return 0
+
+    monkeypatch.setattr(cli, "cmd_export", warn_and_finish)
+    rc, _, err = in_process_cli("export", "--run", "runs/a\x85b\nc", "--to", "out")
+    assert rc == 0 and err.splitlines() == [r"warning: checkpoint 120 of runs/a\x85b\nc is corrupt; falling back to 100"], err
 
 
 @settings(FUZZ, max_examples=1)

@@ -232,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
 
         def one_line(message, category, *rest, **kw):  # "warning: checkpoint 120 is corrupt (...); falling back to 100"
             if issubclass(category, CheckpointWarning):
-                print(f"warning: {message}", file=sys.stderr, flush=True)
+                print(f"warning: {single_line(message)}", file=sys.stderr, flush=True)
             else:
                 show(message, category, *rest, **kw)
 
