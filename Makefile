@@ -55,13 +55,13 @@ XDIST = $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
 test: $(STAMP)
 	$(PY) -m pytest tests $(XDIST)
 
-# The suite from an empty compile cache (as CI runs it), with the CPU-seconds of every test
-# (tests/cpuprof.py): per file and the largest tests, printed at the end.
 # The fuzz tests with fresh random examples each run (`make test` draws the same ones every run).
 .PHONY: fuzz
 fuzz: $(STAMP)
 	HYPOTHESIS_PROFILE=explore $(PY) -m pytest tests/test_faults.py -k fuzz $(XDIST)
 
+# The suite from an empty compile cache (as CI runs it), with the CPU-seconds of every test
+# (tests/cpuprof.py): per file and the largest tests, printed at the end.
 .PHONY: test-profile
 test-profile: $(STAMP)
 	cache=$$(mktemp -d) && JAX_COMPILATION_CACHE_DIR=$$cache PYTHONPATH=tests $(PY) -m pytest tests -p cpuprof $(XDIST); \
