@@ -13,7 +13,7 @@ from skill_mjx.learner import hparams_from, make_train_step
 
 # Two updates per env step, so the learner's update loop (a scan; one update has none) is the one
 # tested; the `learner` fixture's program is also the cond gate of the mask-gate test, the float32
-# side of the bfloat16 test and the unfolded side of the fold_bias test (each compile is ~20 s on 2
+# side of the bfloat16 test and the folded side (the default) of the fold_bias test (each compile is ~20 s on 2
 # CPU cores).
 TINY = dict(task=fast_pointmass.NAME, num_envs=4, batch_size=8, seq_len=4, history=2, chunk_iters=20,
             learning_starts=40, replay_capacity=2000, policy_hidden=(32, 32), q_hidden=(32, 32),
@@ -236,13 +236,15 @@ def test_two_critics_train_as_an_ensemble_of_independent_members():
 
 
 def test_folded_bias_is_the_same_networks_and_the_same_training(learner):
-    """fold_bias=True ([x, 1] @ [W; b]): the same parameter tree and initial values as nn.Dense (the
-    `learner` fixture; checkpoints interchangeable), the same outputs and gradients up to float32
-    rounding, and two chunks of training from one seed that stay within rounding of the unfolded run's."""
-    lp, cfg = learner, learner.config
-    cfgf = cfg.replace(fold_bias=True)
+    """fold_bias=True ([x, 1] @ [W; b], the default: the `learner` fixture): the same parameter tree and
+    initial values as nn.Dense (fold_bias=False; checkpoints interchangeable), the same outputs and
+    gradients up to float32 rounding, and two chunks of training from one seed that stay within
+    rounding of the unfolded run's."""
+    lf, cfgf = learner, learner.config
+    assert cfgf.fold_bias  # the default
+    cfg = cfgf.replace(fold_bias=False)
     env = envs.make(cfg.task)
-    lf = make_train_step(cfgf, env, donate=False)
+    lp = make_train_step(cfg, env, donate=False)
     ts, tsf = (lr.init(jax.random.PRNGKey(0), hparams_from(c)) for lr, c in ((lp, cfg), (lf, cfgf)))
     assert jax.tree.structure(ts.params) == jax.tree.structure(tsf.params)
     assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(ts.params), jax.tree.leaves(tsf.params)))

@@ -75,7 +75,7 @@ class Config:
     normalize_obs: bool = True
     compute_dtype: str = "float32"  # hidden layers' arithmetic; "bfloat16": mixed precision (params, outputs, losses f32)
     std_bound: str = "clip"  # how π's and the Gaussian p(z|t) / q(z|.)'s log std stay in [-5, 2]: "clip" or "soft" (networks.bound_log_std)
-    fold_bias: bool = False  # each layer's bias inside its matmul ([x, 1] @ [W; b]): same params, fewer GPU kernels (networks.FoldedDense)
+    fold_bias: bool = True  # each layer's bias inside its matmul ([x, 1] @ [W; b]): same params, fewer GPU kernels (networks.FoldedDense); False: nn.Dense
     # evaluation (fixed protocol, skill_mjx.evaluation) and output
     eval_every: int = 20_000  # env steps between evaluations; 0 = only at the end
     eval_episodes: int = 4  # episodes per embedding sample
