@@ -1,7 +1,8 @@
 #!/usr/bin/env python
 """A scripted grasp-and-carry controller on the arm tasks: can the arm solve them, and what return does solving earn?
 
-    python experiments/repro/scripted.py --family springwall [--episodes 16] [--seed 0] [--json OUT] [--zero]
+    python experiments/repro/scripted.py --family springwall [--episodes 16] [--seed 0] [--json OUT] [--zero | --reach]
+                                         [--place-scale S]
 
 Runs the real task (`skill_mjx.envs.arm.ArmEnv`, MJX, its own reset distribution, rewards and
 success test; no learner) under a hand-written controller and prints, per task of the family's
@@ -21,6 +22,11 @@ episode by the arm's torques, and what a solved episode returns (docs/results.md
 
 `--zero` runs the zero action instead (no torque beyond the model's own gravity compensation, the
 fingers' command 0): the return of an arm that does nothing, the level a learning curve starts from.
+`--reach` runs the plan's first two phases only (over the block, down around it with the hand open)
+and then holds the hand there, open: the return of reaching the block and leaving it where it is,
+the behaviour the learner settles on in docs/results.md §4l–n. `--place-scale S` sets the pretraining
+rewards' place term's length scale (the config key `place_scale`; 0.1 m unless set), so the returns
+compare with a run trained under it.
 """
 
 from __future__ import annotations
@@ -91,6 +97,14 @@ def plan(t, start, goal, offset=None):
     return jnp.append(xy, z), fingers
 
 
+def reach_plan(t, start, goal, offset=None):
+    """`plan`'s grip target over its first two phases (over the block, then down to the grasp height),
+    after which the hand stays at the grasp point; the fingers open throughout, so the block is
+    reached and not taken."""
+    target, _ = plan(jnp.minimum(t, PHASES[2] - 1), start, goal, offset)  # the "close" phase holds the grasp point
+    return target, jnp.float32(-1.0)
+
+
 def orientation_error(r: jax.Array, r_ref: jax.Array) -> jax.Array:
     """0.5 sum_i r_i x r_ref_i over the columns of two rotation matrices: the axis (times the sine
     of the angle) of the rotation from r back to r_ref, for angles up to 90 degrees."""
@@ -115,11 +129,14 @@ def make_controller(env: arm.ArmEnv):
     return action
 
 
-def run_task(family: str, stage: str, episodes: int, seed: int, centred: bool = False, zero: bool = False) -> list[dict]:
+def run_task(family: str, stage: str, episodes: int, seed: int, centred: bool = False, zero: bool = False,
+             reach: bool = False, place_scale: float = 0.0) -> list[dict]:
     """Per task id of a family's pretraining or transfer task: return, final and any success,
     end distance and (railpush) steps with the arm on the table, in all and in each plan phase;
-    under the plan, or under the zero action when `zero` (which follows no plan: no phases)."""
-    env = envs.make(family, stage)
+    under the plan, under the zero action when `zero` (which follows no plan: no phases), or under
+    `reach_plan` when `reach`. place_scale > 0: the pretraining place term's length scale (m)."""
+    env = envs.make(family, stage, place_scale=place_scale)
+    follow = reach_plan if reach else plan
     control = make_controller(env)
     table = "table_contact" in env.family.metric_names  # railpush: an arm geom on the table
 
@@ -132,7 +149,7 @@ def run_task(family: str, stage: str, episodes: int, seed: int, centred: bool = 
             if zero:  # no plan traced: the phases below are the plan's, so a zero run reports none
                 act = jnp.zeros(env.action_size)
             else:
-                act = control(state.pipeline_state, *plan(t, start, goal, offset))
+                act = control(state.pipeline_state, *follow(t, start, goal, offset))
             state = env.step(state, act)
             touch = state.metrics["table_contact"] if table else jnp.zeros(())
             return state, (state.reward, state.metrics["success"], state.metrics["goal_distance"], touch)
@@ -161,7 +178,8 @@ def run_task(family: str, stage: str, episodes: int, seed: int, centred: bool = 
                 "table_contact_steps_mean": float(np.mean(touch.sum(1))) if table else None,
                 "table_contact_steps_by_phase": (
                     {name: float(np.mean(touch[:, a:b].sum(1))) for name, a, b in zip(PHASE_NAMES, edges, edges[1:])}
-                    if table and not zero else None),
+                    if table and not zero and not reach else None),
+                "place_scale": place_scale or None,
                 "seconds": round(time.time() - t0, 1),
             }
         )
@@ -175,13 +193,20 @@ def main(argv=None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", help="also write the rows to this JSON file")
     p.add_argument("--centred", action="store_true", help="grasp every block at its centre (no table-side offset)")
-    p.add_argument("--zero", action="store_true", help="the zero action instead of the plan: the return of doing nothing")
+    how = p.add_mutually_exclusive_group()
+    how.add_argument("--zero", action="store_true", help="the zero action instead of the plan: the return of doing nothing")
+    how.add_argument("--reach", action="store_true",
+                     help="reach the block and hold the hand there, open: the return of reaching without moving it")
+    p.add_argument("--place-scale", type=float, default=0.0,
+                   help="the pretraining place term's tanh length scale in m (config key place_scale; default 0.1)")
     args = p.parse_args(argv)
     if args.episodes < 1:
         p.error(f"--episodes must be at least 1, got {args.episodes}")
+    if args.place_scale < 0 or not np.isfinite(args.place_scale):
+        p.error(f"--place-scale must be a positive length in m, got {args.place_scale}")
     rows = []
     for stage in ("pretrain", "transfer"):
-        rows += run_task(args.family, stage, args.episodes, args.seed, args.centred, args.zero)
+        rows += run_task(args.family, stage, args.episodes, args.seed, args.centred, args.zero, args.reach, args.place_scale)
     print("| task | episodes | return mean (min–max) | success at end | success ever | end distance median (m) "
           "| steps with the arm on the table (mean) |")
     print("|---|---|---|---|---|---|---|")
