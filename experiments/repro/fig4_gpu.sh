@@ -26,6 +26,10 @@
 #   EXTEND=1 STOP_S=545 PRE_S=470 bash experiments/repro/fig4_gpu.sh springwall /tmp/f4 pretrain-ours
 # (the first call starts it: --extend has nothing to extend yet).
 # At the end DIR's fig4-results.json and a tarball of its small logs are copied to $OUT when it is set.
+# QBIAS=4,7,8 (with $OUT set): then experiments/repro/qbias.py on those pretraining points' exports (the
+# critic's Q against Monte-Carlo returns, docs/results.md §4n), its table into $OUT/qbias-FAMILY.json;
+# one program for all points and tasks, so on the GPU its first compile is most of it; QBIAS_S caps it
+# (default 120 s), so keep STOP_S that much under the call's limit.
 set -euo pipefail
 FAMILY=${1:?family: springwall | lwall | railpush}
 DIR=${2:?output folder (kept between calls)}
@@ -45,4 +49,10 @@ PYTHONUNBUFFERED=1 timeout -s INT "$STOP_S" $PY experiments/repro/fig4.py --fami
 if [ -n "${OUT:-}" ] && [ -f "$DIR/fig4-results.json" ]; then
   cp "$DIR/fig4-results.json" "$OUT/fig4-results-$FAMILY.json"
   tar czf "$OUT/fig4-logs-$FAMILY.tgz" -C "$DIR" "$FAMILY-logs" $(cd "$DIR" && ls -d skills 2>/dev/null)
+fi
+if [ -n "${QBIAS:-}" ] && [ -n "${OUT:-}" ] && [ -d "$DIR/skills/$FAMILY-pre/points" ]; then
+  points=()
+  for p in ${QBIAS//,/ }; do points+=("$DIR/skills/$FAMILY-pre/points/$p"); done
+  JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$DIR/runs/xla-cache} timeout "${QBIAS_S:-120}" \
+    $PY experiments/repro/qbias.py "${points[@]}" --json "$OUT/qbias-$FAMILY.json" || echo "qbias.py stopped: exit $?"
 fi

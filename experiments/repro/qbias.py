@@ -68,35 +68,45 @@ def rolling_segments(obs: jax.Array, history: int) -> jax.Array:
     return segs[:, 0]
 
 
+def _episodes_fn(nets, env, z_period: int, episodes: int, horizon: int, use_inference: bool):
+    """jit(params, norm, tasks [n], alpha2, alpha3, key) -> (Q, r̂, live), each [L, n]: every run-specific
+    value is an argument, so the program is the same for every point and task of one set of shapes
+    (and a persistent compile cache, JAX_COMPILATION_CACHE_DIR, serves the later ones from the first)."""
+
+    def run(params, norm, tasks, alpha2, alpha3, key):
+        k_reset, k_run = jax.random.split(key)
+        state = jax.vmap(env.reset)(jax.random.split(k_reset, episodes), tasks)
+
+        def body(carry, inp):
+            s, z, alive, seg = carry
+            i, k = inp
+            k_z, k_a = jax.random.split(k)
+            z = jnp.where(i % z_period == 0, nets.embed(params.embedding, tasks).sample(k_z), z)
+            obs = norm.normalize(s.obs)
+            seg = shift_in(seg, obs)  # [s_{t-H}, …, s_t], padded with the reset state
+            mean, log_std = nets.policy.apply(params.policy, obs, z)
+            a, _, logp = nw.tanh_gaussian_sample(k_a, mean, log_std)
+            q = nets.q_value(params.q, obs, a, z, tasks)
+            log_q = nets.infer(params.inference, seg, a).log_prob(z) if use_inference else 0.0
+            nxt = jax.vmap(env.step)(s, a)
+            r_hat = nxt.reward + alpha2 * log_q - alpha3 * logp
+            return (nxt, z, alive * (1.0 - nxt.done), seg), (q, r_hat, alive)
+
+        z0 = jnp.zeros((episodes, nets.z_dim))
+        seg0 = jnp.repeat(norm.normalize(state.obs)[:, None], nets.history + 1, axis=1)
+        xs = (jnp.arange(horizon), jax.random.split(k_run, horizon))
+        return jax.lax.scan(body, (state, z0, jnp.ones(episodes), seg0), xs)[1]
+
+    return jax.jit(run)
+
+
 def rollout(model, task: int, episodes: int, horizon: int, key: jax.Array, alpha2: float, alpha3: float):
     """Episodes of π acting as in training: (Q(s_t, a_t) [n, L], r̂ [n, L], live [n, L]) as numpy, with
     r̂_t = r_t + α2 log q(z_t|a_t, s^H_t) − α3 log π(a_t|s_t, z_t)."""
-    nets, params, norm, env = model.nets, model.params, model.norm, model.env
-    z_period = int(model.config.z_period)
-    tasks = jnp.full((episodes,), task, jnp.int32)
-    k_reset, k_run = jax.random.split(key)
-    state = jax.vmap(env.reset)(jax.random.split(k_reset, episodes), tasks)
-
-    def body(carry, inp):
-        s, z, alive, seg = carry
-        i, k = inp
-        k_z, k_a = jax.random.split(k)
-        z = jnp.where(i % z_period == 0, nets.embed(params.embedding, tasks).sample(k_z), z)
-        obs = norm.normalize(s.obs)
-        seg = shift_in(seg, obs)  # [s_{t-H}, …, s_t], padded with the reset state
-        mean, log_std = nets.policy.apply(params.policy, obs, z)
-        a, _, logp = nw.tanh_gaussian_sample(k_a, mean, log_std)
-        q = nets.q_value(params.q, obs, a, z, tasks)
-        log_q = nets.infer(params.inference, seg, a).log_prob(z) if alpha2 else 0.0
-        nxt = jax.vmap(env.step)(s, a)
-        r_hat = nxt.reward + alpha2 * log_q - alpha3 * logp
-        return (nxt, z, alive * (1.0 - nxt.done), seg), (q, r_hat, alive)
-
-    z0 = jnp.zeros((episodes, model.z_dim))
-    seg0 = jnp.repeat(norm.normalize(state.obs)[:, None], nets.history + 1, axis=1)
-    xs = (jnp.arange(horizon), jax.random.split(k_run, horizon))
-    _, (q, r_hat, live) = jax.jit(lambda c, x: jax.lax.scan(body, c, x))((state, z0, jnp.ones(episodes), seg0), xs)
-    return tuple(np.asarray(x).T for x in (q, r_hat, live))  # [L, n] -> [n, L]
+    fn = _episodes_fn(model.nets, model.env, int(model.config.z_period), episodes, horizon, bool(alpha2))
+    out = fn(model.params, model.norm, jnp.full((episodes,), task, jnp.int32), jnp.float32(alpha2),
+             jnp.float32(alpha3), key)
+    return tuple(np.asarray(x).T for x in out)  # [L, n] -> [n, L]
 
 
 def bias_stats(q: np.ndarray, g: np.ndarray) -> dict:
@@ -144,8 +154,10 @@ def main(argv=None) -> int:
                 rows.append(f"| {run} | {task} | {t} | {s['q']:.2f} | {s['g']:.2f} | {s['bias']:+.2f} ± {s['bias_se']:.2f} | "
                             f"{100 * s['rel']:+.0f} % | {s['tail']:.2g} |")
                 print(rows[-1], flush=True)
-    if args.json:
-        Path(args.json).write_text(json.dumps(report, indent=1))
+        if args.json:  # after every run, so a run cut short keeps the points it finished
+            tmp = Path(args.json + ".tmp")
+            tmp.write_text(json.dumps(report, indent=1))
+            tmp.replace(args.json)
     print(f"| run | task | t | Q(s_t, a_t) | G_t (Monte Carlo) | Q − G ± s.e. | (Q − G) / abs(G) | tail ≤ |  "
           f"({args.episodes} episodes a task, horizon {args.horizon})")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
