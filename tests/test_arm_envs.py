@@ -255,19 +255,27 @@ def test_lwall_push_goal_lies_in_the_box_at_the_stated_distance():
 
 def test_place_scale_sets_the_place_terms_length_scale():
     """envs.make(..., place_scale=s) builds the arm task with place = 1 - tanh(d / s) in its
-    pretraining reward, checked by hand on reset layouts (the block at rest, 0.26 m from its goal);
-    a task without a place term refuses the option, naming it."""
+    pretraining reward, checked by hand on reset layouts (springwall: the block at rest, 0.26 m from
+    its goal), in every family with a place term (lwall's push, railpush's tablepush: railpush's
+    family once refused the option with a TypeError); a task without a place term refuses the
+    option, naming it."""
     default, wide = envs.make("springwall-pretrain"), envs.make("springwall-pretrain", place_scale=0.3)
     assert default.family.place_scale == 0.1 and wide.family.place_scale == 0.3
     assert envs.make("springwall-pretrain", place_scale=0.3) is wide  # cached per options
-    for env, scale in ((default, 0.1), (wide, 0.3)):
-        state = env.reset(jax.random.PRNGKey(3), jnp.int32(1))  # the wall task (shaped reward)
+    cases = [(default, 0.1, 1), (wide, 0.3, 1),  # springwall's wall task (shaped reward)
+             (envs.make("lwall-pretrain", place_scale=0.3), 0.3, 0),  # push
+             (envs.make("railpush-pretrain", place_scale=0.3), 0.3, 1)]  # tablepush
+    for env, scale, task in cases:
+        assert env.family.place_scale == scale
+        state = env.reset(jax.random.PRNGKey(3), jnp.int32(task))
         obs = _np(state.obs)
         d_reach, d_place = np.linalg.norm(obs[18:21] - obs[21:24]), np.linalg.norm(obs[21:24] - obs[31:34])
-        assert abs(d_place - 0.26) < 1e-5
-        reward, _ = env.family.evaluate(state.pipeline_state, state.obs, env.task_mode[1], 0.0)
+        if env.family_name == "springwall":
+            assert abs(d_place - 0.26) < 1e-5
+        reward, metrics = env.family.evaluate(state.pipeline_state, state.obs, env.task_mode[task], 0.0)
+        assert float(metrics["success"]) == 0.0, env.name  # no success term in the sum below
         expected = 0.25 * (1 - np.tanh(d_reach / 0.1)) + 0.75 * (1 - np.tanh(d_place / scale))
-        np.testing.assert_allclose(float(reward), expected, rtol=1e-5)
+        np.testing.assert_allclose(float(reward), expected, rtol=1e-5, err_msg=env.name)
     with pytest.raises(envs.TaskOptionError, match="takes no place_scale"):
         envs.make("pointmass-4goal", place_scale=0.3)
     with pytest.raises(ValueError, match="place_scale must be a positive length"):

@@ -247,8 +247,8 @@ class RailPush(Family):
     rail_xy = (0.5, 0.04)
     metric_names = ("success", "goal_distance", "table_contact")
 
-    def __init__(self, mj_model):
-        super().__init__(mj_model)
+    def __init__(self, mj_model, place_scale: float | None = None):
+        super().__init__(mj_model, place_scale)
         table = mj_model.geom("table").id
         robot_bodies = {mj_model.body(n).id for n in ("b_1", "b_2", "b_3", "b_4", "b_5", "b_6")}
         robot_bodies |= {b for b in range(mj_model.nbody) if mj_model.body(b).name.startswith("b_finger")}
