@@ -253,6 +253,48 @@ def test_lwall_push_goal_lies_in_the_box_at_the_stated_distance():
     np.testing.assert_allclose(_np(arm_tasks.LWall.push_goal(far, k_r, k_phi)), np.clip(first, lo, hi), atol=1e-6)
 
 
+def test_grasp_term_counts_two_fingers_on_the_block_by_hand():
+    """grasp_bonus > 0: the pretraining reward gains the bonus while two different fingers (prox or
+    tip geoms) touch the block, by hand on contact slots set to chosen geom pairs and distances: one
+    finger twice, the palm, a finger not quite touching (dist > 0) and two fingers touching each other
+    do not count; the transfer reward and a task without the bonus have no grasp term."""
+    env, plain = envs.make("springwall-pretrain", grasp_bonus=0.5), envs.make("springwall-pretrain")
+    assert env.family.grasp_bonus == 0.5 and plain.family.grasp_bonus == 0.0
+    g = {n: env.mj_model.geom(n).id for n in ("block", "palm", "tip_1", "tip_2", "tip_3", "prox_1", "prox_2", "floor")}
+    state = env.reset(jax.random.PRNGKey(3), jnp.int32(1))  # the wall task (shaped reward)
+    data = state.pipeline_state
+
+    def with_contacts(pairs):  # [(geom name, geom name, dist)] as the contact slots
+        c = data._impl.contact
+        geom = jnp.asarray([[g[a], g[b]] for a, b, _ in pairs], c.geom.dtype)
+        dist = jnp.asarray([d for *_, d in pairs], c.dist.dtype)
+        return data.replace(_impl=data._impl.replace(contact=c.replace(geom=geom, dist=dist)))
+
+    cases = [
+        ([("block", "tip_1", -1e-3), ("prox_2", "block", -1e-3)], 1.0),  # two fingers, either slot order
+        ([("tip_3", "block", -1e-4), ("block", "tip_2", -2e-3), ("block", "floor", -1e-3)], 1.0),
+        ([("block", "tip_1", -1e-3), ("block", "prox_1", -1e-3)], 0.0),  # one finger, two of its geoms
+        ([("block", "tip_1", -1e-3), ("palm", "block", -1e-3)], 0.0),  # the palm is not a finger
+        ([("block", "tip_1", -1e-3), ("block", "prox_2", 1e-3)], 0.0),  # the second finger not touching
+        ([("tip_1", "tip_2", -1e-3), ("block", "tip_3", -1e-3)], 0.0),  # fingers on each other, not the block
+    ]
+    for pairs, want in cases:
+        d = with_contacts(pairs)
+        assert float(env.family.grasped(d)) == want, pairs
+        reward, _ = env.family.evaluate(d, state.obs, env.task_mode[1], 0.0)
+        base, _ = plain.family.evaluate(d, state.obs, plain.task_mode[1], 0.0)
+        np.testing.assert_allclose(float(reward), float(base) + 0.5 * want, rtol=1e-6, err_msg=str(pairs))
+    grasp = with_contacts(cases[0][0])
+    transfer = envs.make("springwall-transfer", grasp_bonus=0.5)
+    r_t, _ = transfer.family.evaluate(grasp, state.obs, transfer.task_mode[0], 0.0)
+    r_0, _ = plain.family.evaluate(grasp, state.obs, transfer.task_mode[0], 0.0)
+    assert float(r_t) == float(r_0)  # the sparse transfer reward: no bonus
+    with pytest.raises(envs.TaskOptionError, match="takes no grasp_bonus"):
+        envs.make("pointmass-4goal", grasp_bonus=0.5)
+    with pytest.raises(ValueError, match="grasp_bonus must be a finite number >= 0"):
+        arm.ArmEnv(arm.TASKS["springwall-pretrain"], grasp_bonus=-1.0)
+
+
 def test_place_scale_sets_the_place_terms_length_scale():
     """envs.make(..., place_scale=s) builds the arm task with place = 1 - tanh(d / s) in its
     pretraining reward, checked by hand on reset layouts (springwall: the block at rest, 0.26 m from

@@ -1,8 +1,8 @@
 #!/usr/bin/env python
 """A scripted grasp-and-carry controller on the arm tasks: can the arm solve them, and what return does solving earn?
 
-    python experiments/repro/scripted.py --family springwall [--episodes 16] [--seed 0] [--json OUT] [--zero | --reach]
-                                         [--place-scale S]
+    python experiments/repro/scripted.py --family springwall [--episodes 16] [--seed 0] [--json OUT]
+                                         [--zero | --reach | --grasp] [--place-scale S] [--grasp-bonus B]
 
 Runs the real task (`skill_mjx.envs.arm.ArmEnv`, MJX, its own reset distribution, rewards and
 success test; no learner) under a hand-written controller and prints, per task of the family's
@@ -24,9 +24,11 @@ episode by the arm's torques, and what a solved episode returns (docs/results.md
 fingers' command 0): the return of an arm that does nothing, the level a learning curve starts from.
 `--reach` runs the plan's first two phases only (over the block, down around it with the hand open)
 and then holds the hand there, open: the return of reaching the block and leaving it where it is,
-the behaviour the learner settles on in docs/results.md §4l–n. `--place-scale S` sets the pretraining
-rewards' place term's length scale (the config key `place_scale`; 0.1 m unless set), so the returns
-compare with a run trained under it.
+the behaviour the learner settles on in docs/results.md §4l–n. `--grasp` closes the hand on the block
+as the plan does and then holds it there, not lifted. `--place-scale S` and `--grasp-bonus B` set the
+pretraining rewards' options (the config keys `place_scale`, 0.1 m unless set, and `grasp_bonus`, 0
+unless set), so the returns compare with a run trained under them. Every row also counts the steps
+with two fingers on the block (the grasp term's test, `Family.grasped`), whatever the bonus.
 """
 
 from __future__ import annotations
@@ -105,6 +107,12 @@ def reach_plan(t, start, goal, offset=None):
     return target, jnp.float32(-1.0)
 
 
+def grasp_plan(t, start, goal, offset=None):
+    """`plan` up to the end of its "close" phase (the fingers closed on the block), after which the
+    hand holds the block where it is, not lifted."""
+    return plan(jnp.minimum(t, PHASES[2] - 1), start, goal, offset)
+
+
 def orientation_error(r: jax.Array, r_ref: jax.Array) -> jax.Array:
     """0.5 sum_i r_i x r_ref_i over the columns of two rotation matrices: the axis (times the sine
     of the angle) of the rotation from r back to r_ref, for angles up to 90 degrees."""
@@ -130,13 +138,15 @@ def make_controller(env: arm.ArmEnv):
 
 
 def run_task(family: str, stage: str, episodes: int, seed: int, centred: bool = False, zero: bool = False,
-             reach: bool = False, place_scale: float = 0.0) -> list[dict]:
+             reach: bool = False, place_scale: float = 0.0, grasp: bool = False,
+             grasp_bonus: float = 0.0) -> list[dict]:
     """Per task id of a family's pretraining or transfer task: return, final and any success,
     end distance and (railpush) steps with the arm on the table, in all and in each plan phase;
     under the plan, under the zero action when `zero` (which follows no plan: no phases), or under
-    `reach_plan` when `reach`. place_scale > 0: the pretraining place term's length scale (m)."""
-    env = envs.make(family, stage, place_scale=place_scale)
-    follow = reach_plan if reach else plan
+    `reach_plan` when `reach`, under `grasp_plan` when `grasp`. place_scale > 0: the pretraining place
+    term's length scale (m); grasp_bonus > 0: the pretraining rewards' grasp term."""
+    env = envs.make(family, stage, place_scale=place_scale, grasp_bonus=grasp_bonus)
+    follow = reach_plan if reach else grasp_plan if grasp else plan
     control = make_controller(env)
     table = "table_contact" in env.family.metric_names  # railpush: an arm geom on the table
 
@@ -152,10 +162,11 @@ def run_task(family: str, stage: str, episodes: int, seed: int, centred: bool = 
                 act = control(state.pipeline_state, *follow(t, start, goal, offset))
             state = env.step(state, act)
             touch = state.metrics["table_contact"] if table else jnp.zeros(())
-            return state, (state.reward, state.metrics["success"], state.metrics["goal_distance"], touch)
+            held = env.family.grasped(state.pipeline_state)
+            return state, (state.reward, state.metrics["success"], state.metrics["goal_distance"], touch, held)
 
-        _, (reward, success, dist, touch) = jax.lax.scan(step, state, jnp.arange(env.episode_length))
-        return reward.sum(), success[-1], success.max(), dist[-1], touch
+        _, (reward, success, dist, touch, held) = jax.lax.scan(step, state, jnp.arange(env.episode_length))
+        return reward.sum(), success[-1], success.max(), dist[-1], touch, held.sum()
 
     run = jax.jit(jax.vmap(episode))
     edges = (0, *PHASES, env.episode_length)
@@ -163,7 +174,7 @@ def run_task(family: str, stage: str, episodes: int, seed: int, centred: bool = 
     for task, task_name in enumerate(env.task_names):
         keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), task), episodes)
         t0 = time.time()
-        ret, final, ever, dist, touch = jax.device_get(run(keys, jnp.full((episodes,), task, jnp.int32)))
+        ret, final, ever, dist, touch, held = jax.device_get(run(keys, jnp.full((episodes,), task, jnp.int32)))
         out.append(
             {
                 "task": f"{env.name}/{task_name}",
@@ -178,8 +189,10 @@ def run_task(family: str, stage: str, episodes: int, seed: int, centred: bool = 
                 "table_contact_steps_mean": float(np.mean(touch.sum(1))) if table else None,
                 "table_contact_steps_by_phase": (
                     {name: float(np.mean(touch[:, a:b].sum(1))) for name, a, b in zip(PHASE_NAMES, edges, edges[1:])}
-                    if table and not zero and not reach else None),
+                    if table and not zero and not reach and not grasp else None),
+                "grasp_steps_mean": float(np.mean(held)),
                 "place_scale": place_scale or None,
+                "grasp_bonus": grasp_bonus or None,
                 "seconds": round(time.time() - t0, 1),
             }
         )
@@ -197,25 +210,32 @@ def main(argv=None) -> None:
     how.add_argument("--zero", action="store_true", help="the zero action instead of the plan: the return of doing nothing")
     how.add_argument("--reach", action="store_true",
                      help="reach the block and hold the hand there, open: the return of reaching without moving it")
+    how.add_argument("--grasp", action="store_true", help="close the hand on the block and hold it there, not lifted")
     p.add_argument("--place-scale", type=float, default=0.0,
                    help="the pretraining place term's tanh length scale in m (config key place_scale; default 0.1)")
+    p.add_argument("--grasp-bonus", type=float, default=0.0,
+                   help="the pretraining rewards' grasp term a step (config key grasp_bonus; default 0: none)")
     args = p.parse_args(argv)
     if args.episodes < 1:
         p.error(f"--episodes must be at least 1, got {args.episodes}")
     if args.place_scale < 0 or not np.isfinite(args.place_scale):
         p.error(f"--place-scale must be a positive length in m, got {args.place_scale}")
+    if args.grasp_bonus < 0 or not np.isfinite(args.grasp_bonus):
+        p.error(f"--grasp-bonus must be a finite number >= 0, got {args.grasp_bonus}")
     rows = []
     for stage in ("pretrain", "transfer"):
-        rows += run_task(args.family, stage, args.episodes, args.seed, args.centred, args.zero, args.reach, args.place_scale)
+        rows += run_task(args.family, stage, args.episodes, args.seed, args.centred, args.zero, args.reach, args.place_scale,
+                         args.grasp, args.grasp_bonus)
     print("| task | episodes | return mean (min–max) | success at end | success ever | end distance median (m) "
-          "| steps with the arm on the table (mean) |")
-    print("|---|---|---|---|---|---|---|")
+          "| steps with the arm on the table (mean) | steps with two fingers on the block (mean) |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(
             f"| {r['task']} | {r['episodes']} × {r['steps']} steps | {r['return_mean']:.1f} "
             f"({r['return_min']:.1f}–{r['return_max']:.1f}) | {r['success_final']:.2f} | "
             f"{r['success_ever']:.2f} | {r['end_distance_median']:.3f} | "
-            f"{'—' if r['table_contact_steps_mean'] is None else round(r['table_contact_steps_mean'], 1)} |"
+            f"{'—' if r['table_contact_steps_mean'] is None else round(r['table_contact_steps_mean'], 1)} | "
+            f"{r['grasp_steps_mean']:.1f} |"
         )
     for r in rows:
         if r["table_contact_steps_by_phase"] is not None:  # the plan's phases (None under --zero)

@@ -39,6 +39,7 @@ class Config:
     devices: int = 1  # data-parallel shards, one per device (skill_mjx.parallel); 0 = all (of all processes)
     episode_length: int = 0  # 0 = the task's own
     place_scale: float = 0.0  # arm tasks: tanh length scale (m) of the pretraining rewards' place term; 0 = the task's own (0.1)
+    grasp_bonus: float = 0.0  # arm tasks: the pretraining rewards gain this a step while 2 fingers touch the block; 0 = none
     # replay and learning (Table 1: buffer 1e5, minibatch 32, γ 0.99, Adam 1e-4)
     replay_capacity: int = 100_000
     batch_size: int = 32
@@ -109,7 +110,7 @@ _POSITIVE = (
     "total_env_steps", "latent_dim", "temperature", "num_envs", "replay_capacity", "batch_size", "seq_len",
     "updates_per_iter", "chunk_iters", "target_period", "q_critics", "eval_episodes", "eval_samples", "checkpoint_keep", "lr_policy", "lr_q", "lr_inference",
 )
-_NON_NEGATIVE = ("devices", "checkpoint_every", "eval_every", "z_period", "episode_length", "place_scale", "history", "learning_starts", "alpha1", "alpha2", "alpha3", "max_grad_norm", "seed", "lr_embedding", "lr_embedding_switch", "time_limit_s", "lr_alpha3")
+_NON_NEGATIVE = ("devices", "checkpoint_every", "eval_every", "z_period", "episode_length", "place_scale", "grasp_bonus", "history", "learning_starts", "alpha1", "alpha2", "alpha3", "max_grad_norm", "seed", "lr_embedding", "lr_embedding_switch", "time_limit_s", "lr_alpha3")
 
 
 # the settings a resumed run or sweep may change (`pretrain --resume`, `sweep --resume`); the rest are its own

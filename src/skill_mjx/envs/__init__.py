@@ -7,7 +7,8 @@ a pretraining task and a transfer task under one name (``pointmass``,
 its pretraining task so ``TASK=<family>`` and ``TASK=<task>`` both work.
 A task may take options (keyword arguments of its constructor, named when it
 is registered): the arm tasks take ``place_scale``, the tanh length scale of
-their pretraining rewards' place term (the config key of that name).
+their pretraining rewards' place term, and ``grasp_bonus``, the weight of a grasp
+term in them (the config keys of those names).
 
 Tasks of one's own (docs/adding-a-task.md) reach the command lines through
 ``SKILL_MJX_TASK_MODULES``: Python files or module names (``os.pathsep``-separated)
@@ -150,13 +151,15 @@ def resolve(name: str, stage: str = "pretrain") -> str:
 _CACHE: dict[tuple, Env] = {}
 
 
-def make(name: str, stage: str = "pretrain", place_scale: float = 0.0) -> Env:
+def make(name: str, stage: str = "pretrain", place_scale: float = 0.0, grasp_bonus: float = 0.0) -> Env:
     """Build (once per process and options: one MJX model per task) the task `name`.
 
     place_scale > 0: the arm tasks' pretraining place term at that tanh length scale (m);
-    0 = the task's own. A task without the option fails naming it."""
+    0 = the task's own. grasp_bonus > 0: the arm tasks' pretraining rewards gain that much a step
+    while two fingers touch the block (arm_tasks); 0 = no grasp term. A task without the option
+    fails naming it."""
     task = resolve(name, stage)
-    options = {"place_scale": place_scale} if place_scale else {}
+    options = {k: v for k, v in (("place_scale", place_scale), ("grasp_bonus", grasp_bonus)) if v}
     for option in options:
         if option not in _OPTIONS[task]:
             raise TaskOptionError(f"task {task!r} takes no {option} (it applies to: "
@@ -168,8 +171,8 @@ def make(name: str, stage: str = "pretrain", place_scale: float = 0.0) -> Env:
 
 
 def for_config(cfg, stage: str = "pretrain") -> Env:
-    """`make` of a config's task with the config's task options (``place_scale``)."""
-    return make(cfg.task, stage, place_scale=cfg.place_scale)
+    """`make` of a config's task with the config's task options (``place_scale``, ``grasp_bonus``)."""
+    return make(cfg.task, stage, place_scale=cfg.place_scale, grasp_bonus=cfg.grasp_bonus)
 
 
 def _register_builtin() -> None:
@@ -180,7 +183,7 @@ def _register_builtin() -> None:
     register("pointmass-sequence", pointmass.PointMassSequence)
     register_family("pointmass", "pointmass-leftright", "pointmass-sequence")
     for task_name, spec in arm.TASKS.items():
-        register(task_name, lambda spec=spec, **kw: arm.ArmEnv(spec, **kw), options=("place_scale",))
+        register(task_name, lambda spec=spec, **kw: arm.ArmEnv(spec, **kw), options=("place_scale", "grasp_bonus"))
     for family in arm.FAMILY_NAMES:
         register_family(family, f"{family}-pretrain", f"{family}-transfer")
 

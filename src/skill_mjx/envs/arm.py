@@ -121,7 +121,8 @@ class ArmEnv:
     obs_size = 34
     action_size = ARM_DOF + HAND_DOF
 
-    def __init__(self, spec: ArmTask, substeps: int = SUBSTEPS, place_scale: float | None = None):
+    def __init__(self, spec: ArmTask, substeps: int = SUBSTEPS, place_scale: float | None = None,
+                 grasp_bonus: float | None = None):
         self.spec = spec
         self.name = spec.name
         self.family_name = spec.family
@@ -132,8 +133,8 @@ class ArmEnv:
         self.substeps = int(substeps)
         scene = family_scene(spec.family)
         self.mj_model, self.model, self.data0, self.family = scene.mj_model, scene.model, scene.data0, scene.family
-        if place_scale is not None:  # the pretraining rewards' place term at another length scale (arm_tasks)
-            self.family = type(scene.family)(self.mj_model, place_scale=place_scale)
+        if place_scale is not None or grasp_bonus is not None:  # the pretraining rewards' options (arm_tasks)
+            self.family = type(scene.family)(self.mj_model, place_scale=place_scale, grasp_bonus=grasp_bonus)
         # mode id (index into the family's members) of each task id
         self.task_mode = jnp.asarray([self.family.modes.index(m) for m in spec.modes], jnp.int32)
         for key, value in self.family.thresholds.items():  # success thresholds, e.g. env.success_radius

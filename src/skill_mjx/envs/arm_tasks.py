@@ -11,7 +11,9 @@ Shaping terms (pretraining rewards), with d distances in m:
                                                  0.1 unless the config's place_scale sets it)
   rise  = clip((z_block - z_start) / (z_goal - z_start), 0, 1)
 Pretraining rewards are 0.25*reach + 0.75*(place or rise) + success (at most
-2 per step); transfer rewards are given below per family.
+2 per step), plus grasp_bonus*grasp when the config's grasp_bonus > 0 (default 0:
+no such term), grasp = 1 while at least two of the hand's three fingers touch the
+block (a pinch; the palm does not count); transfer rewards are given below per family.
 
 springwall (`arm_springwall.xml`): modes spring, wall, springwall.
   Reset: a centre c ~ U([0.42, 0.58] x [-0.15, 0.15]) and a direction u at a
@@ -87,13 +89,25 @@ class Family:
     thresholds: dict[str, float] = {}
     metric_names: tuple[str, ...] = ("success", "goal_distance")
     place_scale: float = 0.1  # m: tanh length scale of the pretraining rewards' place term
+    grasp_bonus: float = 0.0  # the pretraining rewards' grasp term's weight (0: no grasp term)
 
-    def __init__(self, mj_model: mujoco.MjModel, place_scale: float | None = None):
+    def __init__(self, mj_model: mujoco.MjModel, place_scale: float | None = None, grasp_bonus: float | None = None):
         if place_scale is not None:
             if not (isinstance(place_scale, (int, float)) and np.isfinite(place_scale) and place_scale > 0):
                 raise ValueError(f"place_scale must be a positive length in m, got {place_scale!r}")
             self.place_scale = float(place_scale)
+        if grasp_bonus is not None:
+            if not (isinstance(grasp_bonus, (int, float)) and np.isfinite(grasp_bonus) and grasp_bonus >= 0):
+                raise ValueError(f"grasp_bonus must be a finite number >= 0, got {grasp_bonus!r}")
+            self.grasp_bonus = float(grasp_bonus)
         self.block_body = mj_model.body("block").id
+        # finger (0, 1, 2) of each geom: prox_i and tip_i of finger i; -1 for every other geom
+        finger = np.full(mj_model.ngeom, -1, np.int32)
+        for i in range(3):
+            for part in ("prox", "tip"):
+                finger[mj_model.geom(f"{part}_{i + 1}").id] = i
+        self.finger_of_geom = jnp.asarray(finger)
+        self.is_block = jnp.asarray(mj_model.geom_bodyid == self.block_body)
         self.mocap = {
             mj_model.body(i).name: int(mj_model.body_mocapid[i]) for i in range(mj_model.nbody)
             if mj_model.body_mocapid[i] >= 0
@@ -127,6 +141,23 @@ class Family:
     def _shaped(obs, progress, success):
         reach = tolerance(jnp.linalg.norm(obs[GRIP] - obs[BLOCK]), 0.1)
         return 0.25 * reach + 0.75 * progress + success
+
+    def grasped(self, data: mjx.Data) -> jax.Array:
+        """1.0 while at least two different fingers touch the block (a contact of distance < 0
+        between the block and a finger's prox or tip geom), else 0.0."""
+        contact = data._impl.contact  # MJX (JAX impl) contact slots: static geom pairs, dist < 0 = touching
+        g1, g2 = contact.geom[:, 0], contact.geom[:, 1]
+        other = jnp.where(self.is_block[g1], g2, jnp.where(self.is_block[g2], g1, -1))
+        finger = jnp.where(other >= 0, self.finger_of_geom[jnp.maximum(other, 0)], -1)
+        touching = (contact.dist < 0) & (finger >= 0)
+        fingers = jnp.stack([jnp.any(touching & (finger == i)) for i in range(3)])
+        return (jnp.sum(fingers) >= 2).astype(jnp.float32)
+
+    def _pretrain_reward(self, data, obs, progress, success):
+        """`_shaped`, plus grasp_bonus * `grasped` when the bonus is on (when off, the program has no
+        grasp term at all)."""
+        shaped = self._shaped(obs, progress, success)
+        return shaped + self.grasp_bonus * self.grasped(data) if self.grasp_bonus else shaped
 
 
 _IDENT = jnp.array([1.0, 0.0, 0.0, 0.0])
@@ -164,7 +195,7 @@ class SpringWall(Family):
     def evaluate(self, data, obs, mode, touch):
         dist = jnp.linalg.norm(obs[BLOCK] - obs[GOAL])
         success = (dist < self.thresholds["success_radius"]).astype(jnp.float32)
-        shaped = self._shaped(obs, tolerance(dist, self.place_scale), success)
+        shaped = self._pretrain_reward(data, obs, tolerance(dist, self.place_scale), success)
         reward = jnp.where(mode == 2, success, shaped)
         return reward, {"success": success, "goal_distance": dist}
 
@@ -229,7 +260,7 @@ class LWall(Family):
         lifted = block[2] >= goal[2] - self.thresholds["lift_tolerance"]
         success = jnp.where(mode == 1, lifted, at_goal).astype(jnp.float32)
         rise = jnp.clip((block[2] - BLOCK_HALF) / (goal[2] - BLOCK_HALF), 0.0, 1.0)
-        shaped = self._shaped(obs, jnp.where(mode == 1, rise, tolerance(dist, self.place_scale)), success)
+        shaped = self._pretrain_reward(data, obs, jnp.where(mode == 1, rise, tolerance(dist, self.place_scale)), success)
         reward = jnp.where(mode == 2, success, shaped)
         return reward, {"success": success, "goal_distance": dist}
 
@@ -247,8 +278,8 @@ class RailPush(Family):
     rail_xy = (0.5, 0.04)
     metric_names = ("success", "goal_distance", "table_contact")
 
-    def __init__(self, mj_model, place_scale: float | None = None):
-        super().__init__(mj_model, place_scale)
+    def __init__(self, mj_model, place_scale: float | None = None, grasp_bonus: float | None = None):
+        super().__init__(mj_model, place_scale, grasp_bonus)
         table = mj_model.geom("table").id
         robot_bodies = {mj_model.body(n).id for n in ("b_1", "b_2", "b_3", "b_4", "b_5", "b_6")}
         robot_bodies |= {b for b in range(mj_model.nbody) if mj_model.body(b).name.startswith("b_finger")}
@@ -299,7 +330,7 @@ class RailPush(Family):
         lifted = block[2] >= self.thresholds["release_height"]
         success = jnp.where(mode == 0, lifted, on_table).astype(jnp.float32)
         rise = jnp.clip((block[2] - BLOCK_HALF) / (goal[2] - BLOCK_HALF), 0.0, 1.0)
-        shaped = self._shaped(obs, jnp.where(mode == 0, rise, tolerance(dist, self.place_scale)), success)
+        shaped = self._pretrain_reward(data, obs, jnp.where(mode == 0, rise, tolerance(dist, self.place_scale)), success)
         reward = jnp.where(mode == 2, success + 0.5 * tolerance(dist, 0.2), shaped)
         return reward, {"success": success, "goal_distance": dist, "table_contact": touch}
 
