@@ -124,12 +124,14 @@ def test_scripted_plan_and_orientation_error_by_hand():
         target, f = scripted.plan(jnp.int32(t), start, goal)
         np.testing.assert_allclose(np.asarray(target), xyz, atol=1e-6, err_msg=f"t={t}")
         assert float(f) == fingers, t
-    # --reach: over the block, down to it, then the hand held at the grasp point, open, to the end
+    # --reach / --grasp: over the block, down to it, then the hand held at the grasp point to the end,
+    # open (reach) or closed from the "down" phase's end on, as the plan closes it (grasp)
     for t, xyz in [(0, (0.4, 0.0, carry_z)), (down - 1, (0.4, 0.0, hold_z)), (close, (0.4, 0.0, hold_z)),
                    (rise, (0.4, 0.0, hold_z)), (199, (0.4, 0.0, hold_z))]:
-        target, f = scripted.reach_plan(jnp.int32(t), start, goal)
-        np.testing.assert_allclose(np.asarray(target), xyz, atol=1e-6, err_msg=f"reach t={t}")
-        assert float(f) == -1.0, t
+        for how, fingers in ((scripted.reach_plan, -1.0), (scripted.grasp_plan, -1.0 if t < down else 1.0)):
+            target, f = how(jnp.int32(t), start, goal)
+            np.testing.assert_allclose(np.asarray(target), xyz, atol=1e-6, err_msg=f"{how.__name__} t={t}")
+            assert float(f) == fingers, (how.__name__, t)
     lift_goal = jnp.array([0.4, 0.0, 0.15])  # a lift: straight up, no clearance
     target, _ = scripted.plan(jnp.int32(rise), start, lift_goal)
     np.testing.assert_allclose(np.asarray(target), (0.4, 0.0, 0.15 + scripted.GRIP_ABOVE_BLOCK), atol=1e-6)

@@ -100,10 +100,10 @@ def _episodes_fn(nets, env, z_period: int, episodes: int, horizon: int, use_infe
     return jax.jit(run)
 
 
-def rollout(model, task: int, episodes: int, horizon: int, key: jax.Array, alpha2: float, alpha3: float):
+def rollout(model, fn, task: int, episodes: int, key: jax.Array, alpha2: float, alpha3: float):
     """Episodes of π acting as in training: (Q(s_t, a_t) [n, L], r̂ [n, L], live [n, L]) as numpy, with
-    r̂_t = r_t + α2 log q(z_t|a_t, s^H_t) − α3 log π(a_t|s_t, z_t)."""
-    fn = _episodes_fn(model.nets, model.env, int(model.config.z_period), episodes, horizon, bool(alpha2))
+    r̂_t = r_t + α2 log q(z_t|a_t, s^H_t) − α3 log π(a_t|s_t, z_t). fn: the model's `_episodes_fn`, built
+    once for all its tasks (one compile)."""
     out = fn(model.params, model.norm, jnp.full((episodes,), task, jnp.int32), jnp.float32(alpha2),
              jnp.float32(alpha3), key)
     return tuple(np.asarray(x).T for x in out)  # [L, n] -> [n, L]
@@ -122,9 +122,10 @@ def run_bias(run: Path, episodes: int, horizon: int, at: list[int], seed: int) -
     if getattr(model, "kind", "") == "transfer":
         raise SystemExit(f"{run} is a transfer run; qbias checks a pretraining run's critic")
     gamma, alpha2, alpha3 = float(model.config.gamma), float(model.config.alpha2), alpha3_in_effect(model, run)
+    fn = _episodes_fn(model.nets, model.env, int(model.config.z_period), episodes, horizon, bool(alpha2))
     out = {}
     for t, name in enumerate(model.env.task_names):
-        q, r_hat, live = rollout(model, t, episodes, horizon, jax.random.PRNGKey(seed + t), alpha2, alpha3)
+        q, r_hat, live = rollout(model, fn, t, episodes, jax.random.PRNGKey(seed + t), alpha2, alpha3)
         g = discounted_returns(r_hat, gamma, live)
         tail = gamma ** (horizon - np.asarray(at)) * float(np.max(np.abs(q)))
         out[name] = {str(s): {**bias_stats(q[:, s], g[:, s]), "tail": float(tl)} for s, tl in zip(at, tail)}

@@ -99,18 +99,20 @@ def plan(t, start, goal, offset=None):
     return jnp.append(xy, z), fingers
 
 
-def reach_plan(t, start, goal, offset=None):
-    """`plan`'s grip target over its first two phases (over the block, then down to the grasp height),
-    after which the hand stays at the grasp point; the fingers open throughout, so the block is
-    reached and not taken."""
-    target, _ = plan(jnp.minimum(t, PHASES[2] - 1), start, goal, offset)  # the "close" phase holds the grasp point
-    return target, jnp.float32(-1.0)
-
-
 def grasp_plan(t, start, goal, offset=None):
     """`plan` up to the end of its "close" phase (the fingers closed on the block), after which the
     hand holds the block where it is, not lifted."""
     return plan(jnp.minimum(t, PHASES[2] - 1), start, goal, offset)
+
+
+def reach_plan(t, start, goal, offset=None):
+    """`grasp_plan`'s grip target (over the block, down to the grasp height, then held there) with the
+    fingers open throughout, so the block is reached and not taken."""
+    return grasp_plan(t, start, goal, offset)[0], jnp.float32(-1.0)
+
+
+# what the arm does (`run_task`'s behaviour): a plan of grip targets, or None for the zero action
+BEHAVIOURS = {"plan": plan, "zero": None, "reach": reach_plan, "grasp": grasp_plan}
 
 
 def orientation_error(r: jax.Array, r_ref: jax.Array) -> jax.Array:
@@ -137,16 +139,15 @@ def make_controller(env: arm.ArmEnv):
     return action
 
 
-def run_task(family: str, stage: str, episodes: int, seed: int, centred: bool = False, zero: bool = False,
-             reach: bool = False, place_scale: float = 0.0, grasp: bool = False,
-             grasp_bonus: float = 0.0) -> list[dict]:
+def run_task(family: str, stage: str, episodes: int, seed: int, centred: bool = False, behaviour: str = "plan",
+             place_scale: float = 0.0, grasp_bonus: float = 0.0) -> list[dict]:
     """Per task id of a family's pretraining or transfer task: return, final and any success,
-    end distance and (railpush) steps with the arm on the table, in all and in each plan phase;
-    under the plan, under the zero action when `zero` (which follows no plan: no phases), or under
-    `reach_plan` when `reach`, under `grasp_plan` when `grasp`. place_scale > 0: the pretraining place
-    term's length scale (m); grasp_bonus > 0: the pretraining rewards' grasp term."""
+    end distance, steps with two fingers on the block and (railpush) steps with the arm on the table,
+    in all and, under the full plan, in each of its phases; `behaviour` names a `BEHAVIOURS` entry
+    (the plan, the zero action, reach and hold, grasp and hold). place_scale > 0: the pretraining
+    place term's length scale (m); grasp_bonus > 0: the pretraining rewards' grasp term."""
     env = envs.make(family, stage, place_scale=place_scale, grasp_bonus=grasp_bonus)
-    follow = reach_plan if reach else grasp_plan if grasp else plan
+    follow = BEHAVIOURS[behaviour]
     control = make_controller(env)
     table = "table_contact" in env.family.metric_names  # railpush: an arm geom on the table
 
@@ -156,7 +157,7 @@ def run_task(family: str, stage: str, episodes: int, seed: int, centred: bool = 
         offset = jnp.zeros(2) if centred else grasp_offset(env.family, start)
 
         def step(state, t):
-            if zero:  # no plan traced: the phases below are the plan's, so a zero run reports none
+            if follow is None:  # the zero action: no plan traced
                 act = jnp.zeros(env.action_size)
             else:
                 act = control(state.pipeline_state, *follow(t, start, goal, offset))
@@ -189,7 +190,7 @@ def run_task(family: str, stage: str, episodes: int, seed: int, centred: bool = 
                 "table_contact_steps_mean": float(np.mean(touch.sum(1))) if table else None,
                 "table_contact_steps_by_phase": (
                     {name: float(np.mean(touch[:, a:b].sum(1))) for name, a, b in zip(PHASE_NAMES, edges, edges[1:])}
-                    if table and not zero and not reach and not grasp else None),
+                    if table and follow is plan else None),  # the phases are the full plan's
                 "grasp_steps_mean": float(np.mean(held)),
                 "place_scale": place_scale or None,
                 "grasp_bonus": grasp_bonus or None,
@@ -219,13 +220,14 @@ def main(argv=None) -> None:
     if args.episodes < 1:
         p.error(f"--episodes must be at least 1, got {args.episodes}")
     if args.place_scale < 0 or not np.isfinite(args.place_scale):
-        p.error(f"--place-scale must be a positive length in m, got {args.place_scale}")
+        p.error(f"--place-scale must be a length in m >= 0 (0: the tasks' own), got {args.place_scale}")
     if args.grasp_bonus < 0 or not np.isfinite(args.grasp_bonus):
         p.error(f"--grasp-bonus must be a finite number >= 0, got {args.grasp_bonus}")
+    behaviour = next((b for b in ("zero", "reach", "grasp") if getattr(args, b)), "plan")
     rows = []
     for stage in ("pretrain", "transfer"):
-        rows += run_task(args.family, stage, args.episodes, args.seed, args.centred, args.zero, args.reach, args.place_scale,
-                         args.grasp, args.grasp_bonus)
+        rows += run_task(args.family, stage, args.episodes, args.seed, args.centred, behaviour, args.place_scale,
+                         args.grasp_bonus)
     print("| task | episodes | return mean (min–max) | success at end | success ever | end distance median (m) "
           "| steps with the arm on the table (mean) | steps with two fingers on the block (mean) |")
     print("|---|---|---|---|---|---|---|---|")
