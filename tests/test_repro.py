@@ -252,6 +252,32 @@ def test_fig4_extend_resumes_a_time_limited_pretraining_and_adds_its_wall_time(t
         fig4.main(argv + ["--extend"])
 
 
+def test_fig4_a_later_call_may_change_only_the_budget_settings(tmp_path, monkeypatch, capsys):
+    """The calls of one fig4.py experiment (the same --out) may give another time_limit_s or
+    total_env_steps (each device call's budget); any other --pre-set change is another experiment,
+    refused with an error that names what differs (stand-in sweeps and exports)."""
+    import fig4
+
+    def fake_sweep(path_or_dir, *a, **k):
+        d = tmp_path / "out" / "runs" / "pointmass-pre"
+        (d / "points" / "0").mkdir(parents=True, exist_ok=True)
+        return d, [{"point": {"alpha2": a2, "alpha3": 0.05, "seed": 0}, "env_steps": 100, "time_limited": True}
+                   for a2 in (0.01, 0.0)], None
+
+    _stub_exports(fig4, monkeypatch)
+    monkeypatch.setattr(fig4, "run_sweep", fake_sweep)
+    monkeypatch.setattr(fig4, "resume_sweep", fake_sweep)
+    argv = ["--family", "pointmass", "--out", str(tmp_path / "out"), "--stages", "pretrain-ours", "--seeds", "0",
+            "--cache", "", "--extend", "--pre-set"]
+    fig4.main(argv + ["time_limit_s=5", "total_env_steps=1000", "num_envs=8"])
+    fig4.main(argv + ["time_limit_s=7", "total_env_steps=2000", "num_envs=8"])  # the budget: accepted
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        fig4.main(argv + ["time_limit_s=7", "num_envs=16"])
+    err = capsys.readouterr().err
+    assert "holds another experiment (pre_set differ" in err and "time_limit_s" in err
+
+
 def test_fig4_a_signal_stop_keeps_a_pretraining_to_extend_and_drops_a_taskid_stage(tmp_path, monkeypatch, capsys):
     """A sweep that SIGINT/SIGTERM stopped (summary marked interrupted): fig4.py keeps an ours/noinference
     pretraining there, ends the call before the next stage, and --extend goes on with it; a taskid

@@ -145,9 +145,15 @@ def main(argv=None) -> None:
                "run_dirs": {}}
     if path.exists():  # resume: keep the finished stages of the same experiment
         old = json.loads(path.read_text())
-        keys = ("family", "seeds", "alpha3", "pre_set")
-        if {k: old.get(k) for k in keys} != {k: results[k] for k in keys}:
-            p.error(f"{path} holds another experiment (family, seeds, --alpha3 or --pre-set differ): give another --out")
+        keys = ("family", "seeds", "alpha3")
+
+        def setting(res: dict) -> dict:  # the experiment's identity: a call's budget settings may differ
+            return {**{k: res.get(k) for k in keys}, "pre_set": {k: v for k, v in parse_overrides(res.get("pre_set") or []).items()
+                                                                 if k not in RESUME_MAY_CHANGE}}
+        if (was := setting(old)) != (now := setting(results)):
+            differ = ", ".join(k for k in was if was[k] != now[k])
+            p.error(f"{path} holds another experiment ({differ} differ; "
+                    f"only {', '.join(sorted(RESUME_MAY_CHANGE))} may change between calls): give another --out")
         results = {"run_dirs": {}, **old, "device": results["device"], "jax": results["jax"], "transfer_set": args.transfer_set}
         if old.get("transfer_set") != args.transfer_set:
             results["transfer"] = {}  # another transfer budget: the transfers run again

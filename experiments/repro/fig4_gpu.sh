@@ -22,7 +22,8 @@
 # PRE_EXTRA="lr_alpha3=0.001 target_entropy=0.4" (docs/results.md §4l names the candidates).
 # SEEDS (default 0,1,2): fig4.py's --seeds, e.g. SEEDS=0,1,2,3,4,5 for 12 points at one α3.
 # EXTEND=1: fig4.py's --extend: a pretrain-ours that PRE_S stopped goes on from its checkpoints for
-# another PRE_S (the same DIR on the same warm machine, the same settings), e.g. three calls of
+# another PRE_S (the same DIR on the same warm machine, the same settings but STOP_S and PRE_S, which
+# may differ call to call), e.g. three calls of
 #   EXTEND=1 STOP_S=545 PRE_S=470 bash experiments/repro/fig4_gpu.sh springwall /tmp/f4 pretrain-ours
 # (the first call starts it: --extend has nothing to extend yet).
 # At the end DIR's fig4-results.json and a tarball of its small logs are copied to $OUT when it is set.
