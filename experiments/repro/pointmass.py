@@ -92,6 +92,15 @@ def trajectory_spread(xy, tasks) -> tuple[float, list[float]]:
     return pooled, [float(np.mean(np.std(xy[tasks == t], axis=0))) for t in np.unique(tasks)]
 
 
+def reached_goal(traj, env) -> np.ndarray:
+    """Per trajectory [n, L+1, ≥2], the index of the goal disc its final position lies in (the goals of
+    every task in one list, task-major), or -1 where it ends in none."""
+    final = np.asarray(traj)[:, -1, :2]
+    goals = np.asarray(env.goals).reshape(-1, 2)
+    dists = np.linalg.norm(final[:, None] - goals[None], axis=-1)
+    return np.where(dists.min(1) < env.goal_radius, dists.argmin(1), -1)
+
+
 def analyse_point(point_dir: Path, key):
     skills, cfg = load_skills(point_dir)
     env = envs.make(cfg.task)
@@ -103,10 +112,7 @@ def analyse_point(point_dir: Path, key):
     tasks, run = _ANALYSIS[sig]
     succ, traj, inf_err = jax.device_get(run(skills.policy, skills.embedding, skills.inference, skills.norm, key))
     traj, tasks = np.asarray(traj), np.asarray(tasks)
-    final = traj[:, -1, :2]
-    goals = np.asarray(env.goals).reshape(-1, 2)
-    dists = np.linalg.norm(final[:, None] - goals[None], axis=-1)
-    reached = np.where(dists.min(1) < env.goal_radius, dists.argmin(1), -1)  # goal index or -1
+    reached = reached_goal(traj, env)
     per_task_goals = {int(t): sorted({int(g) for g in reached[tasks == t] if g >= 0}) for t in range(T)}
     inf_err = np.asarray(inf_err)
     metrics = read_jsonl(point_dir / "metrics.jsonl")
