@@ -126,6 +126,21 @@ def test_torn_last_line_of_a_live_run_is_dropped(tmp_path):
         plots.read_records(tmp_path)
 
 
+def test_write_json_replaces_the_file_whole_or_not_at_all(tmp_path):
+    """metrics.write_json: the new JSON replaces the old in one rename; a write that fails (here the
+    encoder, on a value JSON cannot hold) leaves the old file as it was and no half-written file."""
+    from skill_mjx.metrics import write_json
+
+    path = tmp_path / "results.json"
+    write_json(path, {"a": 1})
+    write_json(path, {"a": 2, "b": [1.5]})
+    assert json.loads(path.read_text()) == {"a": 2, "b": [1.5]} and sorted(tmp_path.iterdir()) == [path]
+    with pytest.raises(TypeError):
+        write_json(path, {"a": object()})
+    assert json.loads(path.read_text()) == {"a": 2, "b": [1.5]}
+    assert [f.name for f in tmp_path.iterdir()] == ["results.json"]
+
+
 def test_block_goal_summary_by_hand():
     """Two tasks × two rollouts of 3 steps; distances and lifts set by hand (block 21:24, goal 31:34)."""
     obs = np.zeros((4, 3, 34))

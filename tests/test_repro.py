@@ -26,6 +26,22 @@ def test_trajectory_spread_pooled_and_per_task_by_hand():
     assert per[0] == 0.0 and per[1] == pytest.approx(0.5)
 
 
+def test_reached_goal_and_goal_counts_by_hand():
+    """pointmass.reached_goal: the goal disc (radius 0.15 here) each trajectory's last position lies in, -1
+    where none; goals.py's count of them, most episodes first."""
+    import goals
+    from types import SimpleNamespace
+
+    env = SimpleNamespace(goals=np.array([[[0.0, 1.0], [1.0, 0.0], [0.0, -1.0], [-1.0, 0.0]]]), goal_radius=0.15)
+    ends = np.array([[0.0, 0.9], [0.95, 0.05], [0.0, 0.0], [0.0, 0.84], [-1.0, 0.14], [-1.0, 0.16]])
+    traj = np.stack([np.zeros_like(ends), ends], axis=1)  # [6, 2 steps, 2]: only the last step counts
+    reached = pointmass.reached_goal(traj, env)
+    assert reached.tolist() == [0, 1, -1, -1, 3, -1]  # 0.14 from goal 3 is in; 0.16 from goals 0 and 3 out
+    assert goals.goal_counts(reached) == "3: goal 0 ×1, goal 1 ×1, goal 3 ×1"
+    assert goals.goal_counts(np.array([3, 0, 3, 3, -1, 0])) == "2: goal 3 ×3, goal 0 ×2"
+    assert goals.goal_counts(np.array([-1, -1])) == "0"
+
+
 def test_curves_table_picks_the_first_record_at_or_after_each_step(tmp_path):
     import json
 
@@ -176,7 +192,7 @@ def test_pushgoal_table_before_and_after_the_fix(capsys):
 
 def test_pushstats_distances_by_hand():
     """pushstats.stats on two hand-built episodes: block-goal distances at the start, end and
-    closest, the hand-block distance at the end, the share ending ≥ 5 cm nearer, success, return."""
+    closest, the hand-block distance at the end, the share ending ≥ 5 cm nearer, success, return, grasp steps."""
     import pushstats
 
     obs = np.zeros((2, 3, 34))
@@ -187,7 +203,9 @@ def test_pushstats_distances_by_hand():
     obs[:, -1, 18:21] = obs[:, -1, 21:24] + [0.0, 0.0, 0.03]  # the hand 3 cm above the block at the end
     reward = np.array([[1.0, 2.0], [0.5, 0.5]])
     success = np.array([[0.0, 1.0], [0.0, 0.0]])
-    s = pushstats.stats(obs, reward, success)
+    grasped = np.array([[1.0, 1.0], [0.0, 1.0]])  # two and one grasp steps
+    s = pushstats.stats(obs, reward, success, grasped)
+    assert s["grasp_steps"] == pytest.approx(1.5)
     assert s["start_m"] == pytest.approx(0.26) and s["end_m"] == pytest.approx((0.10 + 0.26) / 2)
     assert s["min_m"] == pytest.approx((0.08 + 0.26) / 2) and s["hand_block_end_m"] == pytest.approx(0.03)
     assert s["nearer_share"] == 0.5 and s["success_end"] == 0.5 and s["success_ever"] == 0.5

@@ -49,7 +49,7 @@ import yaml
 
 from skill_mjx import export
 from skill_mjx.config import RESUME_MAY_CHANGE, from_dict, parse_overrides, read_file
-from skill_mjx.metrics import read_jsonl
+from skill_mjx.metrics import read_jsonl, write_json
 from skill_mjx.sweep import resume_sweep, run_sweep
 from skill_mjx.transfer import run_transfer_sweep
 
@@ -174,9 +174,7 @@ def main(argv=None) -> None:
         return bool(summary[0].get("time_limited") or summary[0].get("interrupted"))
 
     def save():
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(results, indent=1))
-        tmp.replace(path)
+        write_json(path, results)
 
     # 1. pretraining: ours + noinference (x the α3 values) in one program (α2, α3 are traced), taskid in another
     pre = {}

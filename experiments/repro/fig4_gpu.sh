@@ -31,6 +31,11 @@
 # critic's Q against Monte-Carlo returns, docs/results.md §4n), its table into $OUT/qbias-FAMILY.json;
 # one program for all points and tasks, so on the GPU its first compile is most of it; QBIAS_S caps it
 # (default 120 s), so keep STOP_S that much under the call's limit.
+# PUSH=5,4,6,8 (with $OUT set): likewise experiments/repro/pushstats.py on those points (block-goal distances and
+# steps with two fingers on the block, docs/results.md §4q; its defaults, 8 z samples x 4 episodes a task), into
+# $OUT/pushstats-FAMILY.json; PUSH_S caps it
+# (default 120 s; it compiles a rollout per point). Each JSON is rewritten after every point, so a cap keeps the
+# points done.
 set -euo pipefail
 FAMILY=${1:?family: springwall | lwall | railpush}
 DIR=${2:?output folder (kept between calls)}
@@ -51,9 +56,12 @@ if [ -n "${OUT:-}" ] && [ -f "$DIR/fig4-results.json" ]; then
   cp "$DIR/fig4-results.json" "$OUT/fig4-results-$FAMILY.json"
   tar czf "$OUT/fig4-logs-$FAMILY.tgz" -C "$DIR" "$FAMILY-logs" $(cd "$DIR" && ls -d skills 2>/dev/null)
 fi
-if [ -n "${QBIAS:-}" ] && [ -n "${OUT:-}" ] && [ -d "$DIR/skills/$FAMILY-pre/points" ]; then
-  points=()
-  for p in ${QBIAS//,/ }; do points+=("$DIR/skills/$FAMILY-pre/points/$p"); done
-  JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$DIR/runs/xla-cache} timeout "${QBIAS_S:-120}" \
-    $PY experiments/repro/qbias.py "${points[@]}" --json "$OUT/qbias-$FAMILY.json" || echo "qbias.py stopped: exit $?"
-fi
+on_points() {  # SCRIPT NAME SECONDS POINTS: run a reproduction script on pretraining points' exports, JSON to $OUT
+  local script=$1 name=$2 secs=$3 points=()
+  [ -n "$4" ] && [ -n "${OUT:-}" ] && [ -d "$DIR/skills/$FAMILY-pre/points" ] || return 0
+  for p in ${4//,/ }; do points+=("$DIR/skills/$FAMILY-pre/points/$p"); done
+  JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$DIR/runs/xla-cache} timeout "$secs" \
+    $PY "experiments/repro/$script" "${points[@]}" --json "$OUT/$name-$FAMILY.json" || echo "$script stopped: exit $?"
+}
+on_points qbias.py qbias "${QBIAS_S:-120}" "${QBIAS:-}"
+on_points pushstats.py pushstats "${PUSH_S:-120}" "${PUSH:-}"

@@ -37,7 +37,7 @@ def rows(results: dict, trajectories, experiment: str, keys: list[str]) -> list[
     env = None
     out = []
     for i, p in enumerate(entry["points"]):
-        env = env or envs.make(p["task"])
+        env = envs.make(p["task"]) if env is None else env
         reached = reached_goal(trajectories[f"point{i}_traj"], env)
         h = [float(np.mean(e)) for e in p["entropy"]]
         cells = [str(p[k]) for k in keys] + [" / ".join(f"{s:.2f}" for s in p["success"]), goal_counts(reached),

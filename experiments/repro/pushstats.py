@@ -10,7 +10,8 @@ length scale changes the scale of the return), so this reads the block and the g
 observations (`arm_tasks.BLOCK`, `GOAL`, `GRIP`) and reports, per task, medians over episodes of:
 start and end block-goal distance (m), the episode's smallest one, the hand-block distance at
 the end, the share of episodes that end ≥ 5 cm nearer the goal than they started, success at
-the end and ever, and the mean return. The arm families only.
+the end and ever, the mean return, and the mean number of steps with two fingers on the block (the
+grasp term's test, `Family.grasped`, whatever the run's grasp_bonus). The arm families only.
 """
 
 from __future__ import annotations
@@ -26,31 +27,35 @@ import numpy as np
 
 from skill_mjx import load
 from skill_mjx.envs.arm_tasks import BLOCK, GOAL, GRIP
+from skill_mjx.metrics import write_json
 
 NEARER_M = 0.05
 
 
-def stats(obs: np.ndarray, reward: np.ndarray, success: np.ndarray) -> dict:
-    """Per-episode distances of observations [n, L+1, obs] -> the medians and shares above."""
+def stats(obs: np.ndarray, reward: np.ndarray, success: np.ndarray, grasped: np.ndarray) -> dict:
+    """Per-episode distances of observations [n, L+1, obs] and grasp flags [n, L] -> the medians, shares
+    and means above."""
     d = np.linalg.norm(obs[..., BLOCK] - obs[..., GOAL], axis=-1)  # [n, L+1]
     reach = np.linalg.norm(obs[:, -1, GRIP] - obs[:, -1, BLOCK], axis=-1)
     return {"start_m": float(np.median(d[:, 0])), "end_m": float(np.median(d[:, -1])),
             "min_m": float(np.median(d.min(1))), "hand_block_end_m": float(np.median(reach)),
             "nearer_share": float(np.mean(d[:, -1] <= d[:, 0] - NEARER_M)),
             "success_end": float(np.mean(success[:, -1])), "success_ever": float(np.mean(success.max(1))),
-            "return": float(np.mean(reward.sum(1)))}
+            "return": float(np.mean(reward.sum(1))), "grasp_steps": float(np.mean(grasped.sum(1)))}
 
 
 def run_stats(run: Path, samples: int, episodes: int, seed: int) -> dict:
     model = load(run)
     names = model.env.task_names
+    grasped = jax.jit(jax.vmap(jax.vmap(model.env.family.grasped)))  # over episodes and steps
     out = {}
     for t, name in enumerate(names):
         k_z, k_r = jax.random.split(jax.random.PRNGKey(seed + t))
         z = model.embed(jnp.full((samples,), t)).sample(k_z)  # [S, d]
         z = jnp.repeat(z, episodes, axis=0)
-        r = model.rollout(z, k_r, task=t)
-        out[name] = stats(*(np.asarray(x) for x in (r.obs, r.reward, r.success)))
+        r = model.rollout(z, k_r, task=t, states=True)
+        held = grasped(jax.tree.map(lambda x: x[:, 1:], r.states))  # the state after each step, as the reward reads it
+        out[name] = stats(*(np.asarray(x) for x in (r.obs, r.reward, r.success, held)))
     return out
 
 
@@ -71,12 +76,13 @@ def main(argv=None) -> int:
         for task, s in res.items():
             rows.append(f"| {run} | {point} | {task} | {s['start_m']:.3f} | {s['end_m']:.3f} | {s['min_m']:.3f} | "
                         f"{s['hand_block_end_m']:.3f} | {s['nearer_share']:.2f} | {s['success_end']:.2f} / "
-                        f"{s['success_ever']:.2f} | {s['return']:.1f} |")
+                        f"{s['success_ever']:.2f} | {s['return']:.1f} | {s['grasp_steps']:.1f} |")
         print(rows[-1], flush=True)
-    if args.json:
-        Path(args.json).write_text(json.dumps(report, indent=1))
-    print("| run | point | task | start (m) | end (m) | min (m) | hand-block end (m) | ≥ 5 cm nearer | success end / ever | return |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+        if args.json:  # after every run, so a run cut short keeps the points it finished
+            write_json(args.json, report)
+    print("| run | point | task | start (m) | end (m) | min (m) | hand-block end (m) | ≥ 5 cm nearer | success end / ever | return | "
+          "grasp steps |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     print("\n".join(rows))
     return 0
 

@@ -18,7 +18,6 @@ and (Q − G) / |G|. A positive Q − G well beyond its error: the critic over-v
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -28,7 +27,7 @@ import numpy as np
 
 from skill_mjx import load
 from skill_mjx import networks as nw
-from skill_mjx.metrics import read_jsonl
+from skill_mjx.metrics import read_jsonl, write_json
 
 
 def discounted_returns(r_hat: np.ndarray, gamma: float, live: np.ndarray | None = None) -> np.ndarray:
@@ -156,9 +155,7 @@ def main(argv=None) -> int:
                             f"{100 * s['rel']:+.0f} % | {s['tail']:.2g} |")
                 print(rows[-1], flush=True)
         if args.json:  # after every run, so a run cut short keeps the points it finished
-            tmp = Path(args.json + ".tmp")
-            tmp.write_text(json.dumps(report, indent=1))
-            tmp.replace(args.json)
+            write_json(args.json, report)
     print(f"| run | task | t | Q(s_t, a_t) | G_t (Monte Carlo) | Q − G ± s.e. | (Q − G) / abs(G) | tail ≤ |  "
           f"({args.episodes} episodes a task, horizon {args.horizon})")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")

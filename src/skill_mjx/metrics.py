@@ -72,6 +72,15 @@ def read_jsonl(path: Path, live: bool = False) -> list[dict[str, Any]]:
         return [json.loads(ln) for ln in lines[:-1]]
 
 
+def write_json(path, obj: Any) -> None:
+    """obj as indented JSON at path, whole or not at all: written beside it, then renamed over it, so a
+    reader (or a run cut short mid-write) never sees half a file."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    tmp.replace(path)
+
+
 def duration(seconds: float) -> str:
     """A rough, readable span: "~40 s", "~12 min", "~3 h 05 min"."""
     seconds = max(0.0, float(seconds))
