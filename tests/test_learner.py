@@ -76,6 +76,41 @@ def test_sweep_over_traced_hparams_is_one_program():
     assert not all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(p0), jax.tree.leaves(p3)))
 
 
+class _Metered(fast_pointmass.FastPointMass):
+    """The twin with two more per-step metrics: 1 on every step, and the task id."""
+
+    def _meter(self, state):
+        return state.replace(metrics={**state.metrics, "one": jnp.ones(()), "tid": state.info["task"].astype(jnp.float32)})
+
+    def reset(self, key, task=None):
+        return self._meter(super().reset(key, task))
+
+    def step(self, state, action):
+        return self._meter(super().step(state, action))
+
+
+def test_env_metrics_are_logged_per_task_over_the_steps():
+    """An env's per-step metrics beyond success (the arm's goal_distance, grasped) reach the log as
+    env/<name>: per task, their mean over the chunk's steps (train.chunk_record); here a metric of 1
+    reads 1 for both tasks and the task id reads each task's id, over every env step of the chunk."""
+    from skill_mjx.train import chunk_record
+
+    cfg = Config(**{**TINY, "learning_starts": 10 ** 6})  # acting only: what is tested is the log's bookkeeping
+    lrn = make_train_step(cfg, _Metered(), donate=False)
+    _, m = lrn.step(lrn.init(jax.random.PRNGKey(0), hparams_from(cfg)))
+    m = jax.device_get(m)
+    steps = np.asarray(m["task_steps"])
+    assert steps.sum() == cfg.num_envs * cfg.chunk_iters and (steps > 0).all()  # both tasks were drawn
+    rec = chunk_record(m)
+    assert rec["env/one"] == [1.0, 1.0] and rec["env/tid"] == [0.0, 1.0]
+    assert not {"task_steps", "env/one_sum", "return_sum", "success_sum"} & set(rec) and "episodes" in rec
+    # and by hand: sums per task over counts, None for a task that ran no step
+    hand = chunk_record({"return_sum": [3.0, 0.0], "episodes": [2, 0], "success_sum": [1.0, 0.0],
+                         "task_steps": [4, 0], "env/d_sum": [2.0, 0.0], "nonfinite": 0.0})
+    assert hand == {"return": [1.5, None], "success": [0.5, None], "episodes": [2, 0], "env/d": [0.5, None],
+                    "nonfinite": 0.0}
+
+
 def test_nonfinite_loss_skips_update_and_is_counted(learner):
     ts = learner.init(jax.random.PRNGKey(0), hparams_from(learner.config))
     ts, _ = learner.step(ts)

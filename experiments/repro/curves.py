@@ -76,8 +76,9 @@ def windows(runs: list[Path], key: str, width: int) -> str:
 def curve(recs: list[dict], key: str) -> tuple[np.ndarray, np.ndarray]:
     """(env steps, values) of one key as `plot` draws it: a per-task metric's mean over the tasks
     that have a value (`plots.series`), ``embedding/kl`` as KL(0 ‖ 1) (`plots.kl_series`); the
-    learner's keys only from chunks that learned (``learner/ready_frac`` > 0)."""
-    if key not in ("return", "success"):
+    learner's keys only from chunks that learned (``learner/ready_frac`` > 0; the acting ones, return,
+    success and the env's env/<name>, from every chunk)."""
+    if key not in ("return", "success") and not key.startswith("env/"):
         recs = [r for r in recs if r.get("learner/ready_frac", 1.0) > 0]
     if key == "embedding/kl":
         steps, kl = kl_series(recs)

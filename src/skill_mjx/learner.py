@@ -347,6 +347,12 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
             "success_sum": per_task * nxt.metrics["success"][:, None],
             "nonfinite": nonfinite,
         }
+        # the env's other per-step metrics (the arm's goal_distance, grasped, ...): per task, summed over the
+        # steps that ran (the guard zeroes a non-finite step's), for the log's per-step means (train.chunk_record)
+        if others := [k for k in nxt.metrics if k not in ("success", "nonfinite")]:
+            stepped = jax.nn.one_hot(task, T) * (1.0 - nonfinite)[:, None]  # [E, T]
+            metrics["task_steps"] = stepped
+            metrics.update({f"env/{k}_sum": stepped * nxt.metrics[k][:, None] for k in others})
         actor = ActorState(
             z=z, z_left=jnp.where(nxt.done > 0, 0, z_left), logb_z=logb_z,
             ep_return=jnp.where(nxt.done > 0, 0.0, ep_return),

@@ -36,7 +36,7 @@ from skill_mjx.config import ConfigError, check_resume_changes, from_dict, read_
 from skill_mjx.evaluation import make_evaluator
 from skill_mjx.learner import hparams_from, make_train_step
 from skill_mjx.metrics import MetricsWriter, to_python
-from skill_mjx.train import _StopFlag, make_run_dir, out_of_time, per_task, write_run_config
+from skill_mjx.train import _StopFlag, chunk_record, make_run_dir, out_of_time, write_run_config
 
 TRACED = ("alpha1", "alpha2", "alpha3", "lr_policy", "lr_q", "lr_inference", "lr_embedding", "lr_embedding_switch", "tau", "seed")
 
@@ -233,9 +233,7 @@ def run_points(base, configs: list, points: list[dict], env_of: Callable, extras
             for i in range(len(points)):
                 mi = {k: v[i] for k, v in m.items()}
                 record = to_python({"env_steps": steps, "env_steps_per_s": per_chunk * len(points) / dt,
-                                    "return": per_task(mi["return_sum"], mi["episodes"]),
-                                    "success": per_task(mi["success_sum"], mi["episodes"]),
-                                    **{k: v for k, v in mi.items() if k not in ("return_sum", "success_sum")}})
+                                    **chunk_record(mi)})
                 if writers:
                     writers[i][0].write(record)
             stopped = stop.signal is not None and c + 1 < n_chunks

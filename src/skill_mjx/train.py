@@ -212,6 +212,19 @@ def per_task(sums, counts):
     return [float(s / c) if c > 0 else None for s, c in zip(sums, counts)]
 
 
+def chunk_record(m: dict) -> dict:
+    """A chunk's acting sums (`Learner.step`'s) as the log's per-task means: return and success per
+    finished episode, env/<name> (the env's other per-step metrics, e.g. the arm's env/grasped) per
+    step; every other entry as it is."""
+    out = {"return": per_task(m["return_sum"], m["episodes"]), "success": per_task(m["success_sum"], m["episodes"])}
+    for k, v in m.items():
+        if k.startswith("env/") and k.endswith("_sum"):
+            out[k[: -len("_sum")]] = per_task(v, m["task_steps"])
+        elif k not in ("return_sum", "success_sum", "task_steps"):
+            out[k] = v
+    return out
+
+
 def make_run_dir(config: Config) -> Path:
     name = config.run_name or f"{config.task}-{time.strftime('%Y%m%d-%H%M%S')}"
     run_dir = Path(config.run_dir) / name
@@ -438,9 +451,7 @@ def train(
                 "updates": int(np.asarray(local(state.updates)).reshape(-1)[0]),
                 "chunk_seconds": dt,
                 "env_steps_per_s": per_chunk / dt,
-                "return": per_task(m["return_sum"], m["episodes"]),
-                "success": per_task(m["success_sum"], m["episodes"]),
-                **{k: v for k, v in m.items() if k not in ("return_sum", "success_sum")},
+                **chunk_record(m),
             })
             history.append(record)
             if writer:

@@ -172,7 +172,7 @@ class ArmEnv:
         mode = self.task_mode[task]
         data = self.family.place(self.data0, k_layout, mode)
         zero = jnp.zeros((), jnp.float32)
-        metrics = {k: zero for k in self.family.metric_names}
+        metrics = {k: zero for k in (*self.family.metric_names, "grasped")}
         return State(
             pipeline_state=data,
             obs=self.observe(data),
@@ -200,6 +200,7 @@ class ArmEnv:
         data, touch = self.physics(state.pipeline_state, action, mode)
         obs = self.observe(data)
         reward, metrics = self.family.evaluate(data, obs, mode, touch)
+        metrics = {**metrics, "grasped": self.family.grasped(data)}  # two fingers on the block (logged as env/grasped)
         return state.replace(
             pipeline_state=data,
             obs=obs,
