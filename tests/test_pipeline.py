@@ -103,6 +103,48 @@ def test_transfer_keeps_frozen_policy_bit_identical(pretrained, transferred):
         np.testing.assert_array_equal(x, y)
 
 
+class _MeteredTask:
+    """The transfer task with one more per-step metric, the observation's first coordinate."""
+
+    def __init__(self, env):
+        self._env = env
+
+    def __getattr__(self, name):
+        return getattr(self._env, name)
+
+    def _meter(self, state):
+        return state.replace(metrics={**state.metrics, "x0": state.obs[0]})
+
+    def reset(self, key, task=None):
+        return self._meter(self._env.reset(key, task))
+
+    def step(self, state, action):
+        return self._meter(self._env.step(state, action))
+
+
+def test_skill_env_reports_the_tasks_metrics_per_task_step(pretrained):
+    """A transfer's macro step (z held for z_period task steps) reports the task's metrics beyond
+    success as their mean over its task steps, and success as the last step's, so its env/<name> reads
+    as a scratch run's: against the same task steps taken one by one."""
+    from skill_mjx import envs
+    from skill_mjx.transfer import SkillEnv
+
+    task_env = _MeteredTask(envs.make(FAMILY, stage="transfer"))
+    env = SkillEnv(task_env, load_skills(pretrained)[0], 3)
+    s = env.reset(jax.random.PRNGKey(0))
+    assert set(s.metrics) == {"success", "x0"} and float(s.metrics["x0"]) == 0.0
+    u = jnp.full((env.action_size,), 0.7)
+    nxt = env.step(s, u)
+    inner, x0 = s.info["inner"], []
+    for _ in range(3):
+        inner = task_env.step(inner, env.skill_action(inner.obs, env._to_z(u)))
+        x0.append(float(inner.metrics["x0"]))
+    assert max(x0) - min(x0) > 1e-4  # the point moved: a mean and the last step's value differ
+    assert float(nxt.metrics["x0"]) == pytest.approx(np.mean(x0), rel=1e-5, abs=1e-7)
+    assert float(nxt.metrics["success"]) == float(inner.metrics["success"])
+    np.testing.assert_allclose(nxt.obs[:4], inner.obs, rtol=1e-6, atol=1e-7)
+
+
 def test_transfer_controller_choose_z(transferred):
     """skill_mjx.load of a transfer run: the controller's choice of z, batched and jitted, in the box
     of the skills' embeddings, and its rollouts redraw z every z_period steps."""

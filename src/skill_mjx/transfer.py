@@ -133,26 +133,30 @@ class SkillEnv:
         mean, _ = self.skills.nets.policy.apply(self.skills.policy, self.skills.norm.normalize(obs), z)
         return jnp.tanh(mean)
 
-    def _wrap(self, inner: State, reward, success) -> State:
+    def _wrap(self, inner: State, reward, metrics) -> State:
         return State(
             pipeline_state=inner.pipeline_state, obs=_x(self.env, inner), reward=reward, done=inner.done,
-            metrics={"success": success}, info={"task": jnp.zeros((), jnp.int32), "inner": inner},
+            metrics=metrics, info={"task": jnp.zeros((), jnp.int32), "inner": inner},
         )
 
     def reset(self, key, task=None):
         inner = self.env.reset(key, None)
-        zero = jnp.zeros((), jnp.float32)
-        return self._wrap(inner, zero, zero)
+        return self._wrap(inner, jnp.zeros((), jnp.float32), {k: jnp.zeros_like(v) for k, v in inner.metrics.items()})
 
     def step(self, state: State, action: jax.Array) -> State:
+        """`z_period` task steps under z = the action's map: the reward their sum, success the last
+        step's, and the task's other per-step metrics (the arm's grasped, goal_distance, ...) their
+        mean over the macro step, so the log's env/<name> (a mean over macro steps) is the per-task-step
+        mean a scratch run over the same task logs."""
         z = self._to_z(action)
 
         def body(inner, _):
             nxt = self.env.step(inner, self.skill_action(inner.obs, z))
-            return nxt, (nxt.reward, nxt.metrics["success"])
+            return nxt, (nxt.reward, nxt.metrics)
 
-        inner, (rew, succ) = jax.lax.scan(body, state.info["inner"], None, length=self.z_period)
-        return self._wrap(inner, jnp.sum(rew), succ[-1])
+        inner, (rew, mets) = jax.lax.scan(body, state.info["inner"], None, length=self.z_period)
+        metrics = {k: v[-1] if k == "success" else jnp.mean(v, axis=0) for k, v in mets.items()}
+        return self._wrap(inner, jnp.sum(rew), metrics)
 
 
 # ------------------------------------------------------------------ the driver
