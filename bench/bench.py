@@ -30,6 +30,11 @@ number); the short table is printed last. Sections:
              (process) per setting since XLA_FLAGS is read at start-up: off, XLA's default,
              and the default plus WHILE and CONDITIONAL (loops and branches run on the device,
              with no host read-back of the loop condition each trip). XLA_VARIANTS.
+* scaling -- (not in the default sections) weak scaling over the GPUs of one host: training at each
+             env count per device and RR on 1, 2, 4, 8, ... devices (`--devices`; default powers of
+             two up to all visible), through `train.build_learner`, what `DEVICES=D` runs
+             (`skill_mjx.parallel`: one shard of envs, replay and batch per device, gradients
+             averaged); env steps/s, updates/s and the efficiency rate(D) / (D * rate(1)).
 
 Every measurement job runs in its own subprocess (a crash, an out-of-memory
 or a timeout loses only that job; peak memory is per job) under one overall
@@ -42,6 +47,7 @@ Usage (repo root)::
     python bench/bench.py [--quick] [--sizes 1024,4096,16384] [--families pointmass,railpush]
                           [--sections learner,ablation,train,raw,brax,solve] [--rr 1,32] [--no-brax]
                           [--out DIR] [--budget-s 480] [--measure-s 8] [--fresh]
+    python bench/bench.py --sections scaling --sizes 4096 [--devices 1,2,4,8] --no-brax   # multi-GPU host
 """
 
 from __future__ import annotations
@@ -194,6 +200,7 @@ def device_info() -> dict:
         brax_ok, brax_err = False, f"{type(e).__name__}: {e}"
     from skill_mjx import envs
 
+    envs.import_task_modules()  # SKILL_MJX_TASK_MODULES: tasks of one's own are benchmarked too
     return {
         "kind": "device",
         "device_kind": dev.device_kind,
@@ -340,16 +347,23 @@ def bench_config(task: str, E: int, B: int, U: int, C: int, **extra):
                   replay_capacity=replay_capacity(E), **extra)
 
 
-def run_learner(cfg, env, out: Out, rec: dict, measure_s: float, deadline: float, gate: str | None = None) -> None:
+def _count(x) -> int:
+    """A step counter of the train state as an int (a data-parallel state holds one per shard, all equal)."""
+    return int(_jax().device_get(x).reshape(-1)[0])
+
+
+def run_learner(cfg, env, out: Out, rec: dict, measure_s: float, deadline: float, gate: str | None = None,
+                build=None) -> None:
     """Build, AOT-compile and time `Learner.step` (one chunk) for `cfg` on `env`; fills `rec`.
 
-    gate: None = the learner's default (what a user's run gets); the ablation passes both."""
+    gate: None = the learner's default (what a user's run gets); the ablation passes both.
+    build: (cfg, env) -> learner instead of `make_train_step` (the scaling section's data-parallel one)."""
     jax = _jax()
     from skill_mjx.learner import DEFAULT_GATE, hparams_from, make_train_step
 
     t_build = time.perf_counter()
     gate = gate or DEFAULT_GATE
-    learner = make_train_step(cfg, env, gate=gate)
+    learner = build(cfg, env) if build else make_train_step(cfg, env, gate=gate)
     rec.setdefault("gate", gate)
     ts = learner.init(jax.random.PRNGKey(cfg.seed), hparams_from(cfg))
     jax.block_until_ready(ts)
@@ -375,7 +389,7 @@ def run_learner(cfg, env, out: Out, rec: dict, measure_s: float, deadline: float
         if ready >= 1.0 or warm >= 50 or time.perf_counter() > deadline:
             break
     rec["warmup_chunks"] = warm
-    it0, up0 = int(ts.iteration), int(ts.updates)
+    it0, up0 = _count(ts.iteration), _count(ts.updates)
     holder = {"ts": ts}
     del ts
 
@@ -384,8 +398,8 @@ def run_learner(cfg, env, out: Out, rec: dict, measure_s: float, deadline: float
 
     calls, secs, per_call = timed_runs(run, lambda: jax.block_until_ready(holder["ts"].updates), measure_s, deadline)
     ts, m = holder["ts"], holder["m"]
-    iters = int(ts.iteration) - it0
-    updates = int(ts.updates) - up0
+    iters = _count(ts.iteration) - it0
+    updates = _count(ts.updates) - up0
     rec.update(
         chunks_measured=calls, measured_s=secs,
         env_steps_per_s=iters * cfg.num_envs / secs,
@@ -431,6 +445,54 @@ def measure_ours(job: dict, out: Out, deadline: float) -> None:
             out.emit({"kind": "raw", "task": job["task"], "envs": job["envs"], "error": f"{type(e).__name__}: {str(e)[:400]}"})
     if "train" in job["sections"]:
         measure_train(job, out, deadline)
+
+
+# --------------------------------------------------------------------------- scaling over devices
+def device_counts(visible: int, wanted: list[int] | None = None) -> list[int]:
+    """The device counts the scaling section measures: the wanted ones that are visible, or 1, 2, 4, ...
+    up to all visible (and all of them when that is not a power of two)."""
+    if wanted:
+        return [d for d in wanted if 1 <= d <= visible]
+    counts = [1 << i for i in range(visible.bit_length()) if 1 << i <= visible]
+    return counts if counts[-1] == visible else counts + [visible]
+
+
+def measure_scaling(job: dict, out: Out, deadline: float) -> None:
+    """Weak scaling: `envs` envs, a batch of B sequences and a replay of `replay_capacity(envs)` rows per
+    device, so the run's totals are D times one device's, trained by `train.build_learner` (what
+    `DEVICES=D` gets: the plain learner on one device, `skill_mjx.parallel` over D); at each RR, the
+    device counts in increasing order. Its updates are D-device updates of the D-times batch."""
+    jax = _jax()
+    from skill_mjx import envs
+    from skill_mjx.train import build_learner
+
+    task, E, C = job["task"], job["envs"], job["chunk_iters"]
+    env = envs.make(task)
+    visible = jax.device_count()
+    counts = device_counts(visible, job.get("devices"))
+    for rr in job["rrs"]:
+        U = updates_for(rr)
+        B = batch_for(rr, E, U)
+        for D in counts:
+            rec = {"kind": "scaling", "task": task, "envs_per_device": E, "devices": D, "visible_devices": visible,
+                   "envs": E * D, "batch": B * D, "seq_len": SEQ_LEN, "updates_per_iter": U, "chunk_iters": C,
+                   "rr_target": rr, "rr": actual_rr(U, B, SEQ_LEN, E)}
+            if time.perf_counter() > deadline - 5:
+                out.emit({**rec, "skipped": "job deadline"})
+                continue
+            try:
+                cfg = bench_config(task, E * D, B * D, U, C, devices=D).replace(replay_capacity=replay_capacity(E) * D)
+                run_learner(cfg, env, out, rec, job["measure_s"], deadline,
+                            build=lambda c, e: build_learner(c, e, devices=jax.devices()[: c.devices])[1])
+            except Exception as e:  # noqa: BLE001  (one device count failing must not lose the others)
+                out.emit({**rec, "error": f"{type(e).__name__}: {str(e)[:400]}"})
+            import gc
+
+            gc.collect()
+    asked = set(job.get("devices") or ())
+    if asked - set(counts):
+        out.emit({"kind": "scaling", "task": task, "envs_per_device": E, "skipped":
+                  f"devices {sorted(asked - set(counts))} asked for, {visible} visible"})
 
 
 # --------------------------------------------------------------------------- xla flags
@@ -800,6 +862,7 @@ WORKERS = {
     "learner": measure_learner,
     "ablation": measure_ablation,
     "xla": measure_xla,
+    "scaling": measure_scaling,
     "solve-ours": measure_solve_ours,
     "solve-brax": measure_solve_brax,
 }
@@ -828,8 +891,9 @@ def parse_args(argv):
     p.add_argument("--sizes", help="env counts, e.g. 1024,4096,16384 (quick: 8,16)")
     p.add_argument("--families", default="pointmass,railpush")
     p.add_argument("--sections", default="learner,ablation,train,raw,brax,solve",
-                   help="what to measure (default: all but xla, the XLA command-buffer settings)")
+                   help="what to measure (default: all but xla, the XLA command-buffer settings, and scaling, over several GPUs)")
     p.add_argument("--rr", default="1,32", help="replay ratios of our training runs")
+    p.add_argument("--devices", help="scaling section: device counts, e.g. 1,2,4,8 (default: 1, 2, 4, ... up to all visible)")
     p.add_argument("--brax-rr", default="32", help="replay ratios of the Brax runs (peer comparison: 32)")
     p.add_argument("--no-brax", action="store_true")
     p.add_argument("--out", help="output folder (default docs/; quick: /tmp/skill_mjx_bench_quick)")
@@ -903,6 +967,18 @@ def plan(args, existing_done: set[str], tasks_known: list[str] | None) -> tuple[
             add({"id": "solve-brax", "type": "solve-brax", "solve": s, "est_s": s["time_cap_s"]})
     for fam in families[1:]:
         family_jobs(fam)
+    if "scaling" in sections:
+        wanted = [int(x) for x in args.devices.split(",") if x] if args.devices else None
+        for fam in families:
+            task = FAMILY_TASK.get(fam, fam)
+            if tasks_known is not None and task not in tasks_known:
+                notes.append({"job": f"scaling {fam}", "note": f"task {task!r} is not registered: skipped"})
+                continue
+            for E in sizes:
+                add({"id": f"scaling:{task}:{E}:rr={','.join(map(str, rrs))}" + (f":d={args.devices}" if wanted else ""),
+                     "type": "scaling", "task": task, "envs": E, "rrs": rrs, "devices": wanted, "chunk_iters": C,
+                     "measure_s": measure_s,
+                     "est_s": (120 if fam in ARM_FAMILIES else 40) * len(rrs) * (len(wanted) if wanted else 4)})
     if "xla" in sections:
         if args.inline:
             notes.append({"job": "xla", "note": "not run: --inline (XLA_FLAGS take effect only in a fresh process)"})
@@ -989,6 +1065,8 @@ def record_key(r: dict) -> str:
         parts.append("fold_bias")
     if r.get("q_critics", 1) > 1:
         parts.append(f"critics{r['q_critics']}")
+    if r.get("kind") == "scaling":
+        parts += [f"d{r.get('devices')}", f"per{r.get('envs_per_device')}"]
     return "|".join("" if p is None else str(p) for p in parts)
 
 
@@ -1163,6 +1241,8 @@ def _brief(r):
     if k == "xla":
         v = r.get("env_steps_per_s") or r.get("wrapped_env_steps_per_s")
         return f"xla {r['variant']} {r.get('of')}" + (f" RR {r['rr']:.3g}" if r.get("rr") else "") + f": {_si(v)} env steps/s"
+    if k == "scaling":
+        return f"scaling {r['task']} {r['envs_per_device']}/device on {r['devices']}: {_si(r.get('env_steps_per_s'))} env steps/s"
     if k == "solve":
         return f"solve {r['method']}: solved={r.get('solved')} in {_s(r.get('wall_s'))} s"
     if k == "device":
@@ -1186,6 +1266,20 @@ def _rows(data):
     for key, rw in raw.items():  # raw measured without a training run
         if key not in seen_raw:
             rows.append(({"task": key[0], "envs": key[1]}, rw, {}))
+    return rows
+
+
+def scaling_rows(data) -> list[tuple[dict, float | None]]:
+    """The scaling records in table order, each with its efficiency against the 1-device record of
+    the same task, envs per device and RR (None where that is missing or the row failed)."""
+    sc = [r for r in data["records"] if r.get("kind") == "scaling"]
+    one = {(r["task"], r["envs_per_device"], r.get("rr_target")): r.get("env_steps_per_s")
+           for r in sc if r.get("devices") == 1 and r.get("env_steps_per_s")}
+    rows = []
+    for r in sorted(sc, key=lambda r: (r["task"], r["envs_per_device"], "devices" not in r, r.get("rr_target") or 0,
+                                      r.get("devices") or 0)):
+        base, sps = one.get((r["task"], r["envs_per_device"], r.get("rr_target"))), r.get("env_steps_per_s")
+        rows.append((r, sps / (r["devices"] * base) if base and sps else None))
     return rows
 
 
@@ -1221,7 +1315,8 @@ def render_markdown(data: dict) -> str:
     L.append("Generated by `bench/bench.py` (`make bench`); every raw number is in `benchmarks.json` next to this file. "
              "What bounds each number, the profile and what changed since: [performance.md](performance.md).")
     L.append("")
-    L.append(f"- card: **{dev['device_kind']}** ({dev['platform']}, {dev['device_count']} device(s) visible; one used), {dev['cpus']} CPU cores")
+    L.append(f"- card: **{dev['device_kind']}** ({dev['platform']}, {dev['device_count']} device(s) visible; one used "
+             f"except in the scaling rows), {dev['cpus']} CPU cores")
     L.append(f"- jax {dev['jax']} (jaxlib {dev['jaxlib']}), flax {dev['flax']}, mujoco-mjx {dev['mujoco_mjx']}, "
              f"brax {dev['brax'] or data.get('brax_note') or 'not installed'}, Python {dev['python']}")
     if data.get("code"):
@@ -1343,6 +1438,32 @@ def render_markdown(data: dict) -> str:
                  "reads a loop's condition back to the host every trip.")
         L.append("")
 
+    # scaling over devices
+    sc = scaling_rows(data)
+    if sc:
+        ncols = _table_head(L, "Scaling over devices (weak: the same envs and batch per device)", [
+            "task", "envs per device", "RR (B×N per device, U)", "devices", "envs", "env steps/s", "updates/s",
+            "sampled transitions/s", "efficiency", "compile s", "peak memory (device 0)"])
+        for r, eff in sc:
+            head = [r["task"], r["envs_per_device"], f"{_rrs(r.get('rr'))} ({r['batch'] // r['devices']}×{r['seq_len']}, "
+                    f"{r['updates_per_iter']})" if r.get("batch") else "", r.get("devices", "—"), r.get("envs", "—")]
+            if r.get("error") or r.get("skipped"):
+                L.append(_error_row(head, r.get("error") or r.get("skipped"), ncols))
+                continue
+            L.append("| " + " | ".join(map(str, head)) + f" | {_si(r.get('env_steps_per_s'))} | {_si(r.get('updates_per_s'))} | "
+                     f"{_si(r.get('sampled_transitions_per_s'))} | {'—' if eff is None else f'{eff:.2f}'} | "
+                     f"{_s(r.get('compile_s'))} | {_mem(r.get('peak_bytes'))} |")
+        L.append("")
+        L.append("`python bench/bench.py --sections scaling --sizes E [--devices 1,2,4,8]`: each device count trains "
+                 "through `train.build_learner`, what `DEVICES=D` runs (one device: the plain learner; D devices: "
+                 "`skill_mjx.parallel`, a `shard_map` over a 1-D mesh, one shard of envs, replay and batch per device, "
+                 "gradients and losses averaged with `pmean` every update). An update is one synchronous update of all D "
+                 "shards over the D-times batch, so at a fixed RR updates/s stays flat when scaling is perfect and env "
+                 "steps/s grows D-fold. Efficiency = env steps/s at D / (D × env steps/s at 1), the 1-device row of the same "
+                 "task, envs per device and RR. The device counts run one after another in one process (peak memory is "
+                 "device 0's and includes the earlier counts').")
+        L.append("")
+
     # time to solve
     sv = [r for r in data["records"] if r.get("kind") == "solve"]
     if sv:
@@ -1454,6 +1575,14 @@ def render_text(data: dict) -> str:
                          f"{_si(r['sampled_transitions_per_s'])} transitions/s, compile {_s(r.get('compile_s'))} s")
         else:
             lines.append(f"learner {r['batch']}x{r['seq_len']} {_variant(r)}: {r.get('error') or r.get('skipped')}")
+    for r, eff in scaling_rows(data):
+        if r.get("env_steps_per_s"):
+            lines.append(f"scaling {r['task']} {r['envs_per_device']}/device RR {_rrs(r.get('rr'))} on {r['devices']}: "
+                         f"{_si(r['env_steps_per_s'])} env steps/s, {_si(r.get('updates_per_s'))} upd/s"
+                         + ("" if eff is None else f", efficiency {eff:.2f}"))
+        else:
+            lines.append(f"scaling {r['task']} {r['envs_per_device']}/device on {r.get('devices', '?')}: "
+                         f"{r.get('error') or r.get('skipped')}")
     for r in sorted((r for r in data["records"] if r.get("kind") == "solve"), key=lambda r: r["method"]):
         if r.get("error"):
             lines.append(f"solve {r['method']}: ERROR {r['error'][:100]}")

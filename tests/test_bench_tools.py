@@ -1,5 +1,5 @@
 """bench/hlo_stats.py reads loops and launches from compiled HLO (the profile of docs/benchmarks.md);
-bench/env_speed.py merges earlier runs' rows into one table."""
+bench/env_speed.py merges earlier runs' rows into one table; bench/bench.py plans, renders and (scaling) runs."""
 
 import re
 import sys
@@ -7,6 +7,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import pytest
 
 from skill_mjx import envs
 
@@ -152,6 +153,13 @@ def test_every_benchmark_table_row_has_its_headers_cell_count():
              rr_target=1, rr=1.0, batch=6, env_steps_per_s=4e5, updates_per_s=400.0, compile_s=9.0),
         dict(kind="xla", of="raw", what="xla_flags", variant="while+conditional", task="pointmass-leftright", envs=64,
              xla_flags="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL", error="INTERNAL: graph"),
+        *(dict(kind="scaling", task="railpush-pretrain", envs_per_device=1024, devices=d, envs=1024 * d, batch=102 * d,
+               seq_len=10, updates_per_iter=1, rr_target=1, rr=0.996, env_steps_per_s=sps, updates_per_s=sps / 1024,
+               sampled_transitions_per_s=sps * 0.996, compile_s=20.0, peak_bytes=2**29)
+          for d, sps in ((2, 1.6e5), (1, 1e5))),
+        dict(kind="scaling", task="railpush-pretrain", envs_per_device=1024, devices=4, envs=4096, batch=408, seq_len=10,
+             updates_per_iter=1, rr_target=1, rr=0.996, error="INTERNAL: NCCL"),
+        dict(kind="scaling", task="railpush-pretrain", envs_per_device=1024, skipped="devices [8] asked for, 4 visible"),
     ]
     tables, rows = {}, []
     for line in bench.render_markdown(data).splitlines() + [""]:
@@ -161,7 +169,7 @@ def test_every_benchmark_table_row_has_its_headers_cell_count():
             tables[rows[0]] = rows
             rows = []
     cells = lambda row: row.count("|") - 1  # noqa: E731  (no cell of these tables holds a '|')
-    assert len(tables) == 6  # training speed, Brax details, learner, ablations, XLA settings, time to solve
+    assert len(tables) == 7  # training speed, Brax details, learner, ablations, XLA settings, scaling, time to solve
     for header, body in tables.items():
         assert set(body[1].strip("|").split("|")) == {"---"}, header
         assert [cells(r) for r in body] == [cells(header)] * len(body), header
@@ -170,6 +178,11 @@ def test_every_benchmark_table_row_has_its_headers_cell_count():
     xla = next(t for h, t in tables.items() if "XLA_FLAGS" in h)
     assert any("| default | — | pointmass-leftright | 64 | 1 M | 400 k | 0.40 |" in r for r in xla), xla
     assert any(r.startswith("| while+conditional |") and "INTERNAL: graph" in r for r in xla), xla
+    scaling = next(t for h, t in tables.items() if "envs per device" in h)
+    # in device order, each against the 1-device row: 160 k / (2 x 100 k) = 0.80
+    assert [r.split("|")[4].strip() for r in scaling[2:]] == ["1", "2", "4", "—"], scaling
+    assert "| 2 | 2048 | 160 k | 156 | 159 k | 0.80 |" in scaling[3] and "| 1.00 |" in scaling[2], scaling
+    assert "INTERNAL: NCCL" in scaling[4] and "4 visible" in scaling[5], scaling
     learner = next(t for h, t in tables.items() if "hidden layers" in h)
     assert any(r.startswith("| 256×10 | float32, 2 critics | 2 k | 5.12 M |") for r in learner), learner
     # a critics variant is a record of its own: merged runs keep it apart from the one-critic row
@@ -197,6 +210,17 @@ def test_bench_plan_follows_families_sections_and_inline(monkeypatch, tmp_path):
     jobs, notes = bench.plan(bench.parse_args(["--sections", "xla", "--inline"]), set(), None)
     assert jobs == [] and any(n["job"] == "xla" for n in notes)
 
+    # scaling (opt-in): one job per family and env count per device, the device counts left to the worker
+    assert "scaling" not in bench.parse_args([]).sections
+    jobs, _ = bench.plan(bench.parse_args(["--sections", "scaling", "--families", "pointmass,railpush", "--sizes", "4096"]), set(), None)
+    assert [(j["id"], j["devices"]) for j in jobs] == [("scaling:pointmass-leftright:4096:rr=1,32", None),
+                                                       ("scaling:railpush-pretrain:4096:rr=1,32", None)]
+    jobs, _ = bench.plan(bench.parse_args(["--sections", "scaling", "--families", "railpush", "--sizes", "64", "--rr", "1",
+                                           "--devices", "1,2"]), set(), None)
+    assert [(j["id"], j["devices"], j["rrs"]) for j in jobs] == [("scaling:railpush-pretrain:64:rr=1:d=1,2", [1, 2], [1])]
+    assert bench.device_counts(1) == [1] and bench.device_counts(8) == [1, 2, 4, 8] and bench.device_counts(6) == [1, 2, 4, 6]
+    assert bench.device_counts(4, [1, 2, 8]) == [1, 2]
+
     seen = {}
 
     class FakeProc:
@@ -211,3 +235,35 @@ def test_bench_plan_follows_families_sections_and_inline(monkeypatch, tmp_path):
     job = bench.plan(bench.parse_args(["--sections", "xla"]), set(), None)[0][2]  # while+conditional
     bench.run_job(job, 10.0, tmp_path / "bench.log", inline=False)
     assert seen["env"]["XLA_FLAGS"] == "--xla_dump_to=/tmp/d --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
+
+
+def test_bench_scaling_trains_on_each_device_count(tmp_path):
+    """`bench.py --sections scaling` on 2 forced host devices (the point mass's twin, tiny): a row for 1 and
+    for 2 devices, each trained through train.build_learner, with the totals doubled at 2, the same updates
+    per iteration (one synchronous update of both shards) and the efficiency against the 1-device row."""
+    import json
+    import os
+    import subprocess
+
+    import bench
+    import fast_pointmass
+
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, **fast_pointmass.ENV, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    cmd = [sys.executable, str(root / "bench" / "bench.py"), "--quick", "--sections", "scaling", "--families",
+           fast_pointmass.NAME, "--sizes", "8", "--rr", "1", "--no-brax", "--measure-s", "0.5", "--chunk-iters", "10",
+           "--out", str(tmp_path)]
+    res = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    data = json.loads((tmp_path / "benchmarks.json").read_text())
+    assert data["device"]["device_count"] == 2
+    rows = {r["devices"]: r for r in data["records"] if r.get("kind") == "scaling"}
+    assert sorted(rows) == [1, 2] and not any(r.get("error") for r in rows.values()), rows
+    one, two = rows[1], rows[2]
+    assert (one["envs"], one["batch"], two["envs"], two["batch"]) == (8, 1, 16, 2)
+    for r in (one, two):  # every measured iteration learned, with its one update
+        assert r["env_steps_per_s"] > 0 and r["skipped_updates"] == 0
+        assert r["updates_per_s"] * r["envs"] == pytest.approx(r["env_steps_per_s"], rel=1e-6)
+    (_, e1), (_, e2) = bench.scaling_rows(data)
+    assert e1 == 1.0 and e2 == pytest.approx(two["env_steps_per_s"] / (2 * one["env_steps_per_s"]))
+    assert "## Scaling over devices" in (tmp_path / "benchmarks.md").read_text()
