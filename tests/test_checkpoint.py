@@ -81,6 +81,47 @@ def test_round_trip_is_bit_exact_and_resumes_bit_exact(world, run):
     assert_same(old, world["ts1"])
 
 
+def test_lean_copy_keeps_the_learner_and_takes_the_rest_from_fill(world, run, tmp_path):
+    """A lean copy (no replay, env states, acting state) restores the learner's leaves bit-exact and the
+    dropped ones from `fill`; without fill it is refused by name; its kept arrays are checksummed; it is a
+    fraction of the whole; a train state continues from it, learning once the empty replay refills."""
+    lean_dir = tmp_path / "lean"
+    ck.save_lean_copy(run, lean_dir)
+    assert ck.list_checkpoints(lean_dir) == [120] and ck.is_lean(lean_dir, 120) and not ck.is_lean(run, 120)
+    size = lambda d: sum(f.stat().st_size for f in d.rglob("*") if f.is_file())  # noqa: E731
+    assert size(ck.checkpoint_dir(lean_dir) / "120") < size(ck.checkpoint_dir(run) / "120")
+    meta = ck.read_meta(lean_dir, 120)
+    assert {leaf["path"].split(".")[1].split("[")[0] for leaf in meta["leaves"] if leaf.get("dropped")} == set(ck.LEAN_DROPPED)
+    fresh = world["learner"].init(jax.random.PRNGKey(5), hparams_from(world["cfg"]))
+    state, meta = ck.restore(lean_dir, world["target"], world["cfg"], fill=lambda: fresh)
+    assert meta["step"] == 120 and meta["extra"] == {"history_len": 2} and meta["lean"] == list(ck.LEAN_DROPPED)
+    for field in ("params", "target_q", "opt_state", "norm", "hparams", "key", "iteration", "updates"):
+        assert_same(getattr(state, field), getattr(world["ts2"], field))
+    for field in ck.LEAN_DROPPED:
+        assert_same(getattr(state, field), getattr(fresh, field))
+    assert int(state.replay.count) == 0 < int(world["ts2"].replay.count)
+    with pytest.raises(CheckpointError, match=r"checkpoint 120 of .* is a lean copy without replay, env_state, actor"):
+        ck.restore(lean_dir, world["target"], world["cfg"])
+    with pytest.raises(CheckpointError, match="is a lean copy already"):
+        ck.save_lean_copy(lean_dir, tmp_path / "again")
+    # the first chunk after it learns only once the replay has refilled (learning_starts); the next throughout
+    s1, m1 = world["learner"].step(state)
+    s2, m2 = world["learner"].step(s1)
+    full = world["cfg"].chunk_iters * world["cfg"].updates_per_iter
+    assert 0 < int(s1.updates) - int(world["ts2"].updates) < full and 0 < float(m1["learner/ready_frac"]) < 1
+    assert int(s2.updates) - int(s1.updates) == full and float(m2["learner/ready_frac"]) == 1.0
+    assert int(s2.iteration) == int(world["ts2"].iteration) + 2 * world["cfg"].chunk_iters
+    # a kept array's bytes changed behind the file list: the (kept leaves') state checksum catches it
+    _flip(lean_dir)
+    meta_path = ck.checkpoint_dir(lean_dir) / "120" / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    meta["files"] = {rel: {"size": f.stat().st_size, "sha256": ck._file_sha256(f)}
+                     for rel in meta["files"] for f in [ck.checkpoint_dir(lean_dir) / "120" / rel]}
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match=r"checkpoint 120 .* is (corrupt \(checksum mismatch\)|unreadable \()"):
+        ck.restore(lean_dir, world["target"], world["cfg"], fill=fresh)
+
+
 def test_mjx_state_round_trip_is_bit_exact(tmp_path):
     """The MJX point mass's whole state (this file's other tests train the pure-JAX twin): its
     `mjx.Data`, of every dtype and some zero-size leaves, with the rest of a fresh TrainState, saves and

@@ -458,6 +458,59 @@ def test_sweep_resumed_from_its_checkpoints_equals_the_uninterrupted_sweep(tmp_p
     assert res.returncode == 2 and "not both" in res.stderr
 
 
+def test_sweep_carried_without_its_replay_resumes_elsewhere(tmp_path):
+    """experiments/repro/carry.py: a fig4-style folder (a sweep's run folder, its skills export, a log) packed
+    into parts, checked and unpacked elsewhere: the points' checkpoints come back as lean copies of the newest
+    step they all hold, restoring the same networks, optimiser and counters over an empty replay; the export
+    and logs byte for byte; the sweep resumes from there. Damaged parts and an existing destination are refused."""
+    sys.path.insert(0, str(ROOT / "experiments" / "repro"))
+    import carry
+    from skill_mjx.export import export_skills
+    from skill_mjx.sweep import resume_sweep, run_sweep
+    from skill_mjx.train import restore_run
+
+    src = tmp_path / "f4"
+    sweep = tmp_path / "sweep.yaml"
+    sweep.write_text(yaml.safe_dump({
+        "task": TASK, **{k: yaml.safe_load(v) for k, v in (o.split("=") for o in TINY)}, "checkpoint_every": CHUNK,
+        "grid": {"seed": [0, 1]}}))
+    run_dir, _, _ = run_sweep(sweep, verbose=False, run_dir=str(src / "runs"), overrides={"run_name": "sw", "total_env_steps": 2 * CHUNK})
+    export_skills(run_dir, src / "skills" / "sw")
+    (src / "runs" / "xla-cache").mkdir()
+    (src / "runs" / "xla-cache" / "big").write_bytes(b"x" * 1000)
+    (src / "fig4-results.json").write_text('{"pretrain": {}}')
+    manifest = carry.pack(src, tmp_path / "out", part_mib=0.05)
+    assert len(manifest["parts"]) >= 2 and manifest["lean_steps"] == {"runs/sw/points/0": 2 * CHUNK, "runs/sw/points/1": 2 * CHUNK}
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted(["carry.json", *(e["file"] for e in manifest["parts"])])
+    with pytest.raises(SystemExit, match="inside"):
+        carry.pack(src, src / "out")
+    new = carry.unpack(tmp_path / "out" / "carry.json", tmp_path / "elsewhere" / "f4")
+    with pytest.raises(SystemExit, match="exists already"):
+        carry.unpack(tmp_path / "out" / "carry.json", new)
+    assert not (new / "runs" / "xla-cache").exists() and (new / "fig4-results.json").read_text() == '{"pretrain": {}}'
+    for i in (0, 1):
+        a, b = (d / "runs" / "sw" / "points" / str(i) for d in (src, new))
+        assert checkpoint.list_checkpoints(b) == [2 * CHUNK] and checkpoint.is_lean(b, 2 * CHUNK)
+        for name in ("metrics.jsonl", "eval.jsonl", "point.json", "config.yaml"):
+            assert (a / name).read_bytes() == (b / name).read_bytes(), name
+        _, sa, _, _, _ = restore_run(a)
+        _, sb, _, _, _ = restore_run(b)
+        for x, y in zip(_leaves((sa.params, sa.target_q, sa.opt_state, sa.norm, sa.key, sa.updates)),
+                        _leaves((sb.params, sb.target_q, sb.opt_state, sb.norm, sb.key, sb.updates))):
+            np.testing.assert_array_equal(x, y)
+        assert int(sb.replay.count) == 0 < int(sa.replay.count)
+        ea, eb = (load_skills(d / "skills" / "sw" / "points" / str(i))[0] for d in (src, new))
+        for x, y in zip(_leaves((ea.policy, ea.embedding)), _leaves((eb.policy, eb.embedding))):
+            np.testing.assert_array_equal(x, y)
+    _, summary, _ = resume_sweep(new / "runs" / "sw", {"total_env_steps": 3 * CHUNK}, verbose=False)
+    assert [s["env_steps"] for s in summary] == [3 * CHUNK] * 2
+    part = tmp_path / "out" / manifest["parts"][0]["file"]
+    part.write_bytes(part.read_bytes()[:-1] + b"?")
+    with pytest.raises(SystemExit, match="is damaged"):
+        carry.unpack(tmp_path / "out" / "carry.json", tmp_path / "third")
+    assert not (tmp_path / "third").exists()
+
+
 def test_sweep_stopped_by_a_signal_saves_every_point_and_resumes(tmp_path, monkeypatch):
     """SIGINT/SIGTERM during a sweep (raised here, through the real handler, as chunk 2's metrics are
     written) at chunk 3: the sweep ends that chunk, saves every point there and returns, marked interrupted;

@@ -36,6 +36,12 @@
 # $OUT/pushstats-FAMILY.json; PUSH_S caps it
 # (default 120 s; it compiles a rollout per point). Each JSON is rewritten after every point, so a cap keeps the
 # points done.
+# CARRY=1 (with $OUT set): at the end, experiments/repro/carry.py packs DIR without its replay (lean checkpoints,
+# skills exports, logs; ~20 MiB for 12 springwall points) into $OUT/carry-FAMILY.json and its parts, so a later
+# session goes on with it; CARRY_IN=path/to/carry-FAMILY.json: first unpack it into DIR (which must not exist yet), e.g.
+#   CARRY_IN=runs/carry/carry-springwall.json EXTEND=1 CARRY=1 ... bash experiments/repro/fig4_gpu.sh springwall /tmp/f4 pretrain-ours
+# (the device call carrying runs/carry, git-ignored, where the parts of the last call were put). The resumed
+# sweep starts from an empty replay, which refills before learning goes on (carry.py's doc).
 set -euo pipefail
 FAMILY=${1:?family: springwall | lwall | railpush}
 DIR=${2:?output folder (kept between calls)}
@@ -50,11 +56,17 @@ STOP_S=${STOP_S:-0}  # > 0: stop fig4.py (SIGINT) after this many seconds; finis
 # pretrain-ours sweep it stops saves every point at that chunk (EXTEND=1 goes on from there; taskid/transfer start over)
 PRE="num_envs=128 batch_size=256 seq_len=10 updates_per_iter=8 chunk_iters=50 eval_every=250000 total_env_steps=20000000 time_limit_s=$PRE_S ${PRE_EXTRA:-}"
 TR="num_envs=256 batch_size=256 updates_per_iter=16 chunk_iters=20 eval_every=250000 total_env_steps=$TR_STEPS time_limit_s=$TR_S ${TR_EXTRA:-}"
+if [ -n "${CARRY_IN:-}" ]; then
+  $PY experiments/repro/carry.py unpack "$CARRY_IN" "$DIR"
+fi
 PYTHONUNBUFFERED=1 timeout -s INT "$STOP_S" $PY experiments/repro/fig4.py --family "$FAMILY" --out "$DIR" \
   --stages "$STAGE" --methods "$METHODS" --seeds "${SEEDS:-0,1,2}" ${EXTEND:+--extend} ${ALPHA3:+--alpha3 "$ALPHA3"} --pre-set $PRE --transfer-set $TR || echo "fig4.py stopped: exit $?"
 if [ -n "${OUT:-}" ] && [ -f "$DIR/fig4-results.json" ]; then
   cp "$DIR/fig4-results.json" "$OUT/fig4-results-$FAMILY.json"
   tar czf "$OUT/fig4-logs-$FAMILY.tgz" -C "$DIR" "$FAMILY-logs" $(cd "$DIR" && ls -d skills 2>/dev/null)
+fi
+if [ -n "${CARRY:-}" ] && [ -n "${OUT:-}" ]; then  # before QBIAS/PUSH: the part a call must not lose
+  $PY experiments/repro/carry.py pack "$DIR" "$OUT" --name "carry-$FAMILY" || echo "carry.py pack failed: exit $?"
 fi
 on_points() {  # SCRIPT NAME SECONDS POINTS: run a reproduction script on pretraining points' exports, JSON to $OUT
   local script=$1 name=$2 secs=$3 points=()

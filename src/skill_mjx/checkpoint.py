@@ -26,6 +26,14 @@ every leaf's dtype, shape and bytes in tree order).
 any check and say so with a `CheckpointWarning` (shown on stderr by default),
 e.g. "checkpoint 120 is corrupt (checksum mismatch); falling back to 100".
 No pickle anywhere: metadata is JSON, arrays are tensorstore/zarr.
+
+Lean copies (`save_lean_copy`): a checkpoint of a run's state without the
+subtrees of `LEAN_DROPPED` (the replay, the envs' states, the acting state:
+most of a run's bytes), to carry a run to another machine. Its metadata lists
+every leaf, marks the dropped ones, and its checksum covers the kept ones.
+``restore(..., fill=...)`` takes the dropped leaves from `fill` (a resume's
+fresh init: an empty replay that refills before learning starts again, envs
+reset); without `fill` a lean checkpoint is refused with a message saying so.
 """
 
 from __future__ import annotations
@@ -49,6 +57,7 @@ from skill_mjx.config import Config
 
 FORMAT_VERSION = 4  # 2: flat optimiser states (optax.flatten); 3: HParams.lr_embedding;
 # 4: one Adam over all networks, replay packed into one array; older do not restore
+LEAN_DROPPED = ("replay", "env_state", "actor")  # TrainState fields a lean copy leaves out (`save_lean_copy`)
 _STEP_RE = re.compile(r"^\d+$")
 _META = "meta.json"
 _ARRAYS = "arrays"
@@ -203,6 +212,51 @@ def save(run_dir: str | os.PathLike, step: int, state, config: Config, extra: di
     return ckdir / str(int(step))
 
 
+def _dropped(path: str, prefixes=LEAN_DROPPED) -> bool:
+    """Whether leaf `path` (a `jax.tree_util.keystr`) lies in one of the top-level fields `prefixes`."""
+    return any(path == f".{f}" or path.startswith((f".{f}.", f".{f}[")) for f in prefixes)
+
+
+def save_lean_copy(run_dir: str | os.PathLike, dest_dir: str | os.PathLike, step: int | None = None) -> Path:
+    """Write checkpoint `step` of `run_dir` (default: the newest valid one) into ``dest_dir``'s checkpoints
+    as a lean copy: the same step, config and extra, every leaf but those of `LEAN_DROPPED`, whose
+    paths, shapes and dtypes the metadata keeps (marked ``dropped``). Atomic as `save`; a destination
+    step that exists is replaced. The source is fully checked first (a corrupt one is not copied).
+    Returns the committed folder."""
+    src_step, meta, leaves = _newest_valid(run_dir, None, None, step)
+    if meta.get("lean"):
+        raise CheckpointError(f"checkpoint {src_step} of {run_dir} is a lean copy already")
+    keep = [not _dropped(leaf["path"]) for leaf in meta["leaves"]]
+    if all(keep):
+        raise CheckpointError(f"checkpoint {src_step} of {run_dir} holds none of {', '.join(LEAN_DROPPED)} (not a run's train state)")
+    kept = [x for x, k in zip(leaves, keep) if k]
+    new = {**meta, "lean": list(LEAN_DROPPED), "checksum": _checksum(kept),
+           "leaves": [{**leaf, "dropped": True} if not k else leaf for leaf, k in zip(meta["leaves"], keep)]}
+    ckdir = checkpoint_dir(dest_dir)
+    ckdir.mkdir(parents=True, exist_ok=True)
+    tmp = ckdir / f".tmp-{src_step}-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir()
+    try:
+        _write_arrays(tmp / _ARRAYS, {f"leaf{i}": x for i, (x, k) in enumerate(zip(leaves, keep)) if k and x.size})
+        new["files"] = {str(f.relative_to(tmp)): {"size": f.stat().st_size, "sha256": _file_sha256(f)}
+                        for f in sorted((tmp / _ARRAYS).rglob("*")) if f.is_file()}
+        (tmp / _META).write_text(json.dumps(new, indent=1, allow_nan=False))
+        _fsync(*(Path(d) / f for d, _, files in os.walk(tmp) for f in files), *(Path(d) for d, _, _ in os.walk(tmp)))
+        _commit(tmp, ckdir / str(src_step))
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return ckdir / str(src_step)
+
+
+def is_lean(run_dir: str | os.PathLike, step: int) -> bool:
+    """Whether checkpoint `step` of `run_dir` is a lean copy (`save_lean_copy`); False if unreadable."""
+    try:
+        return bool(_read_meta(checkpoint_dir(run_dir) / str(int(step))).get("lean"))
+    except _Bad:
+        return False
+
+
 def _checkpointer() -> ocp.Checkpointer:
     """Orbax's checkpointer for this process alone: in a run over several processes (`jax.distributed`)
     process 0 writes host arrays by itself and each process reads them by itself, so orbax must not
@@ -323,7 +377,8 @@ def _read_leaves(path: Path, meta: dict) -> list[np.ndarray]:
     """All leaves of the checkpoint as numpy arrays, after every integrity check."""
     _check_files(path, meta)
     specs = [(tuple(leaf["shape"]), jnp.dtype(leaf["dtype"])) for leaf in meta["leaves"]]
-    names = {f"leaf{i}" for i, (shape, _) in enumerate(specs) if int(np.prod(shape))}
+    dropped = {i for i, leaf in enumerate(meta["leaves"]) if leaf.get("dropped")}  # a lean copy's (None here)
+    names = {f"leaf{i}" for i, (shape, _) in enumerate(specs) if int(np.prod(shape)) and i not in dropped}
     arrays: dict = {}
     if names:
         ckptr = _checkpointer()
@@ -338,13 +393,16 @@ def _read_leaves(path: Path, meta: dict) -> list[np.ndarray]:
     leaves = []
     for i, (shape, dtype) in enumerate(specs):
         path_i = meta["leaves"][i]["path"]
+        if i in dropped:
+            leaves.append(None)
+            continue
         if f"leaf{i}" in names and f"leaf{i}" not in arrays:
             raise _Bad(f"is corrupt (the array of leaf {path_i} is missing)")
         x = np.asarray(arrays[f"leaf{i}"]) if f"leaf{i}" in names else np.zeros(shape, dtype)
         if x.shape != shape or x.dtype != dtype:
             raise _Bad(f"is corrupt (leaf {path_i} reads as {x.dtype.name}{list(x.shape)})")
         leaves.append(x)
-    if _checksum(leaves) != meta["checksum"]:
+    if _checksum([x for x in leaves if x is not None]) != meta["checksum"]:
         raise _Bad("is corrupt (checksum mismatch)")
     return leaves
 
@@ -400,19 +458,37 @@ def latest_valid(run_dir: str | os.PathLike, config: Config | None = None) -> in
         return None
 
 
-def restore(run_dir: str | os.PathLike, target, config: Config, step: int | None = None) -> tuple[Any, dict]:
+def restore(run_dir: str | os.PathLike, target, config: Config, step: int | None = None, fill=None) -> tuple[Any, dict]:
     """Restore checkpoint `step` (default: the newest valid one) into the structure of `target`.
 
     `target` is a pytree of arrays or `jax.ShapeDtypeStruct`s (e.g. from `jax.eval_shape`);
     leaves come back as numpy arrays where the target leaf is one, else as jax arrays on the
     target leaf's sharding (default device if it has none; a sharding over several processes
     takes each process's own shards).
+    fill: for a lean copy (`save_lean_copy`), the values of its dropped leaves: a state of the
+    target's structure with real arrays (a fresh init), or a function returning one, called only
+    for a lean copy.
     Raises `IncompatibleCheckpointError` on a signature or structure mismatch and
-    `CheckpointError` when the checkpoint is missing, unreadable or corrupt.
+    `CheckpointError` when the checkpoint is missing, unreadable or corrupt, or lean and no `fill`.
     """
-    _, meta, leaves = _newest_valid(run_dir, config, target, step)
+    s, meta, leaves = _newest_valid(run_dir, config, target, step)
     flat, treedef = jax.tree_util.tree_flatten(target)
-    out = [x if isinstance(t, np.ndarray) else _place(x, getattr(t, "sharding", None)) for x, t in zip(leaves, flat)]
+    if any(x is None for x in leaves):
+        if fill is None:
+            raise CheckpointError(f"checkpoint {s} of {run_dir} is a lean copy without {', '.join(meta['lean'])}: "
+                                  "it resumes a run (train, sweeps refill them), it is not a whole state")
+        fresh = jax.tree_util.tree_leaves(fill() if callable(fill) else fill)
+        if len(fresh) != len(flat) or any(np.shape(f) != tuple(np.shape(t)) for f, t in zip(fresh, flat)):
+            raise ValueError("fill does not have the target's leaves and shapes")
+    else:
+        fresh = [None] * len(flat)
+    out = []
+    for x, t, f in zip(leaves, flat, fresh):
+        if x is None:  # a dropped leaf: the fresh state's, where it already is (e.g. on every process's devices)
+            x = f if isinstance(f, jax.Array) and not isinstance(t, np.ndarray) else np.asarray(jax.device_get(f))
+            out.append(x if isinstance(x, jax.Array) or isinstance(t, np.ndarray) else _place(x, getattr(t, "sharding", None)))
+        else:
+            out.append(x if isinstance(t, np.ndarray) else _place(x, getattr(t, "sharding", None)))
     return jax.tree_util.tree_unflatten(treedef, out), meta
 
 

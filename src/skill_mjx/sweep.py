@@ -21,6 +21,7 @@ sweep's frozen skills, `skill_mjx.transfer.run_transfer_sweep`).
 
 from __future__ import annotations
 
+import functools
 import itertools
 import json
 import signal
@@ -114,16 +115,21 @@ def resume_sweep(run_dir: str | Path, changes: dict | None = None, verbose: bool
     return run_points(base, configs, points, lambda _: env, None, run_dir.name, verbose=verbose, resume=run_dir)
 
 
-def _resume_points(run_dir: Path, configs: list, target):
+def _resume_points(run_dir: Path, configs: list, target, fresh: Callable | None = None):
     """(states stacked over points, chunk) from the newest checkpoint step that every point of the
-    sweep folder `run_dir` holds and restores into `target` (one point's state shapes). Raises
+    sweep folder `run_dir` holds and restores into `target` (one point's state shapes). `fresh`:
+    the sweep's init, stacked over points, for lean copies (`checkpoint.save_lean_copy`: their replay,
+    envs and acting state are the init's; called once, only for one). Raises
     checkpoint.CheckpointError (no step restores for all) or IncompatibleCheckpointError."""
     dirs = [run_dir / "points" / str(i) for i in range(len(configs))]
     common = set.intersection(*(set(checkpoint.list_checkpoints(d)) for d in dirs))
     problems = []
+    init = functools.cache(fresh) if fresh else None
+    fill = (lambda i: lambda: jax.tree.map(lambda x: x[i], init())) if init else (lambda i: None)  # noqa: E731
     for step in sorted(common, reverse=True):  # a kill mid-save leaves the newest step in some points only
         try:
-            restored = [checkpoint.restore(d, target, c, step=step) for d, c in zip(dirs, configs)]
+            restored = [checkpoint.restore(d, target, c, step=step, fill=fill(i))
+                        for i, (d, c) in enumerate(zip(dirs, configs))]
         except checkpoint.IncompatibleCheckpointError:
             raise
         except checkpoint.CheckpointError as e:
@@ -180,7 +186,7 @@ def run_points(base, configs: list, points: list[dict], env_of: Callable, extras
     if resume is not None:
         # restored into the init's shapes (one point's), no init run
         one = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), jax.eval_shape(init_all, extras, keys, hps))
-        states, start = _resume_points(resume, configs, one)
+        states, start = _resume_points(resume, configs, one, fresh=lambda: jax.jit(init_all)(extras, keys, hps))
         if start >= n_chunks:
             raise ConfigError(f"{resume} is trained to {start * per_chunk:,} env steps a point already, this budget's "
                               f"{n_chunks * per_chunk:,} (total_env_steps={base.total_env_steps:,}); raise total_env_steps")

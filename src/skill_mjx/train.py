@@ -292,8 +292,8 @@ def restore_run(run_dir: str | Path, step: int | None = None, env=None, donate: 
     cfg = read_run_config(run_dir)
     env = envs.for_config(cfg) if env is None else env
     _, learner = build_learner(cfg, env, donate=donate, devices=jax.local_devices()[:1] if cfg.devices > 1 else None)
-    target = jax.eval_shape(lambda: learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))
-    state, meta = checkpoint.restore(run_dir, target, cfg, step=step)
+    init = lambda: learner.init(jax.random.PRNGKey(cfg.seed), hparams_from(cfg))  # noqa: E731
+    state, meta = checkpoint.restore(run_dir, jax.eval_shape(init), cfg, step=step, fill=init)  # fill: a lean copy's
     if cfg.devices > 1:
         learner, state = learner.learner, unshard(state)
     return learner, state, cfg, env, meta["step"]
@@ -372,7 +372,8 @@ def train(
         run_dir = Path(run_dir)
         if checkpoint.list_checkpoints(run_dir):
             on = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), state)
-            state, meta = checkpoint.restore(run_dir, on, config)  # on the state's devices (all processes' shards)
+            # on the state's devices (all processes' shards); a lean copy's replay, envs and acting state are the init's
+            state, meta = checkpoint.restore(run_dir, on, config, fill=state)
             start_chunk = int(meta["extra"]["chunk"])
             if verbose:
                 print(f"resuming {run_dir} from checkpoint {meta['step']} (chunk {start_chunk})", flush=True)
