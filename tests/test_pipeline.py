@@ -393,10 +393,17 @@ def test_time_limit_stops_after_a_chunk_and_the_run_resumes(tmp_path):
     assert [r["env_steps"] for r in res.history] == [CHUNK]
     assert [e["env_steps"] for e in res.evals] == [CHUNK]  # eval_every=0 evaluates only at the end: here
     assert checkpoint.list_checkpoints(res.run_dir) == [CHUNK]
+    lean = tmp_path / "lean"  # the same folder with its checkpoint as a lean copy (carry.py), resumed the same way
+    shutil.copytree(res.run_dir, lean, ignore=shutil.ignore_patterns("checkpoints"))
+    checkpoint.save_lean_copy(res.run_dir, lean)
     more = train(cfg.replace(time_limit_s=0.0), verbose=False, run_dir=res.run_dir, resume=True)
     assert not more.time_limited
     assert [r["env_steps"] for r in more.history] == [CHUNK, 2 * CHUNK, 3 * CHUNK]
     assert checkpoint.list_checkpoints(res.run_dir)[-1] == 3 * CHUNK
+    carried = train(cfg.replace(time_limit_s=0.0), verbose=False, run_dir=lean, resume=True)
+    assert [r["env_steps"] for r in carried.history] == [CHUNK, 2 * CHUNK, 3 * CHUNK]
+    assert carried.history[1]["learner/ready_frac"] < more.history[1]["learner/ready_frac"]  # its replay refilled first
+    assert int(carried.state.updates) < int(more.state.updates)
 
 
 def test_sweep_time_limit_saves_every_point_where_it_stopped(tmp_path):
