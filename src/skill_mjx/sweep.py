@@ -184,7 +184,7 @@ def run_points(base, configs: list, points: list[dict], env_of: Callable, extras
     ckpt_period = max(1, base.checkpoint_every // per_chunk) if base.checkpoint_every else n_chunks
     start = 0
     if resume is not None:
-        # restored into the init's shapes (one point's), no init run
+        # restored into the init's shapes (one point's); the init runs only for lean copies (their replay, envs)
         one = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), jax.eval_shape(init_all, extras, keys, hps))
         states, start = _resume_points(resume, configs, one, fresh=lambda: jax.jit(init_all)(extras, keys, hps))
         if start >= n_chunks:
