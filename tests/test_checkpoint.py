@@ -112,12 +112,7 @@ def test_lean_copy_keeps_the_learner_and_takes_the_rest_from_fill(world, run, tm
     assert int(s2.updates) - int(s1.updates) == full and float(m2["learner/ready_frac"]) == 1.0
     assert int(s2.iteration) == int(world["ts2"].iteration) + 2 * world["cfg"].chunk_iters
     # a kept array's bytes changed behind the file list: the (kept leaves') state checksum catches it
-    _flip(lean_dir)
-    meta_path = ck.checkpoint_dir(lean_dir) / "120" / "meta.json"
-    meta = json.loads(meta_path.read_text())
-    meta["files"] = {rel: {"size": f.stat().st_size, "sha256": ck._file_sha256(f)}
-                     for rel in meta["files"] for f in [ck.checkpoint_dir(lean_dir) / "120" / rel]}
-    meta_path.write_text(json.dumps(meta))
+    _flip_behind_the_file_list(lean_dir)
     with pytest.raises(CheckpointError, match=r"checkpoint 120 .* is (corrupt \(checksum mismatch\)|unreadable \()"):
         ck.restore(lean_dir, world["target"], world["cfg"], fill=fresh)
 
@@ -284,6 +279,16 @@ def _flip(run):
     f.write_bytes(bytes(data))
 
 
+def _flip_behind_the_file_list(run):
+    """`_flip`, then the file list of checkpoint 120 rewritten to match the damaged files."""
+    _flip(run)
+    meta_path = ck.checkpoint_dir(run) / "120" / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    meta["files"] = {rel: {"size": f.stat().st_size, "sha256": ck.file_sha256(f)}
+                     for rel in meta["files"] for f in [ck.checkpoint_dir(run) / "120" / rel]}
+    meta_path.write_text(json.dumps(meta))
+
+
 def _edit_meta(run, **changes):
     path = ck.checkpoint_dir(run) / "120" / "meta.json"
     path.write_text(json.dumps({**json.loads(path.read_text()), **changes}))
@@ -321,12 +326,7 @@ def test_corruption_is_named_and_latest_valid_falls_back(world, run, name):
 
 def test_array_data_changed_behind_the_file_checksums(world, run):
     """Flipped bytes with a matching file list (e.g. damaged before the files were hashed): the state checksum."""
-    _flip(run)
-    meta_path = ck.checkpoint_dir(run) / "120" / "meta.json"
-    meta = json.loads(meta_path.read_text())
-    meta["files"] = {rel: {"size": f.stat().st_size, "sha256": ck._file_sha256(f)}
-                     for rel in meta["files"] for f in [ck.checkpoint_dir(run) / "120" / rel]}
-    meta_path.write_text(json.dumps(meta))
+    _flip_behind_the_file_list(run)
     with pytest.raises(CheckpointError, match=r"checkpoint 120 .* is (corrupt \(checksum mismatch\)|unreadable \()"):
         ck.restore(run, world["target"], world["cfg"], step=120)
 

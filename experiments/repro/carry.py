@@ -25,7 +25,6 @@ were, the replay's contents are what is lost (docs/results.md says where a run w
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import shutil
@@ -37,14 +36,6 @@ from pathlib import Path
 from skill_mjx import checkpoint, export
 
 SKIP_DIRS = ("checkpoints", "xla-cache")  # never copied: a run's checkpoints (lean copies instead), the compile cache
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def run_folders(src: Path) -> list[list[Path]]:
@@ -109,8 +100,8 @@ def pack(src: str | Path, out: str | Path, name: str = "carry", part_mib: float 
             for k in range(max(1, -(-size // part))):
                 p = Path(tmp) / f"{name}.tgz.{k}"
                 p.write_bytes(f.read(part))
-                parts.append({"file": p.name, "size": p.stat().st_size, "sha256": _sha256(p)})
-        manifest = {"source": str(src), "size": size, "sha256": _sha256(tarball), "parts": parts,
+                parts.append({"file": p.name, "size": p.stat().st_size, "sha256": checkpoint.file_sha256(p)})
+        manifest = {"source": str(src), "size": size, "sha256": checkpoint.file_sha256(tarball), "parts": parts,
                     "lean_steps": steps, "dropped": list(checkpoint.LEAN_DROPPED)}
         for entry in parts:  # the parts, then the manifest: its presence says the set is whole
             os.replace(Path(tmp) / entry["file"], out / entry["file"])
@@ -131,7 +122,7 @@ def unpack(manifest_path: str | Path, dest: str | Path) -> Path:
     for path, entry in parts:
         if not path.is_file():
             raise SystemExit(f"carry unpack: part {path} is missing")
-        if path.stat().st_size != entry["size"] or _sha256(path) != entry["sha256"]:
+        if path.stat().st_size != entry["size"] or checkpoint.file_sha256(path) != entry["sha256"]:
             raise SystemExit(f"carry unpack: part {path} is damaged (its size or sha256 differs from {manifest_path}'s)")
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=dest.parent, prefix=f".{dest.name}-carry-"))
@@ -141,7 +132,7 @@ def unpack(manifest_path: str | Path, dest: str | Path) -> Path:
             for path, _ in parts:
                 with open(path, "rb") as part:
                     shutil.copyfileobj(part, f)
-        if _sha256(whole) != manifest["sha256"]:
+        if checkpoint.file_sha256(whole) != manifest["sha256"]:
             raise SystemExit(f"carry unpack: the joined parts fail {manifest_path}'s sha256")
         with tarfile.open(whole, "r:gz") as tar:
             tar.extractall(tmp / "tree", filter="data")

@@ -136,7 +136,7 @@ def _checksum(leaves: list[np.ndarray]) -> str:
     return "sha256:" + h.hexdigest()
 
 
-def _file_sha256(path: Path) -> str:
+def file_sha256(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -196,7 +196,7 @@ def save(run_dir: str | os.PathLike, step: int, state, config: Config, extra: di
     try:
         _write_arrays(tmp / _ARRAYS, {f"leaf{i}": x for i, x in enumerate(leaves) if x.size})
         meta["files"] = {
-            str(f.relative_to(tmp)): {"size": f.stat().st_size, "sha256": _file_sha256(f)}
+            str(f.relative_to(tmp)): {"size": f.stat().st_size, "sha256": file_sha256(f)}
             for f in sorted((tmp / _ARRAYS).rglob("*")) if f.is_file()
         }
         (tmp / _META).write_text(json.dumps(meta, indent=1, allow_nan=False))
@@ -238,7 +238,7 @@ def save_lean_copy(run_dir: str | os.PathLike, dest_dir: str | os.PathLike, step
     tmp.mkdir()
     try:
         _write_arrays(tmp / _ARRAYS, {f"leaf{i}": x for i, (x, k) in enumerate(zip(leaves, keep)) if k and x.size})
-        new["files"] = {str(f.relative_to(tmp)): {"size": f.stat().st_size, "sha256": _file_sha256(f)}
+        new["files"] = {str(f.relative_to(tmp)): {"size": f.stat().st_size, "sha256": file_sha256(f)}
                         for f in sorted((tmp / _ARRAYS).rglob("*")) if f.is_file()}
         (tmp / _META).write_text(json.dumps(new, indent=1, allow_nan=False))
         _fsync(*(Path(d) / f for d, _, files in os.walk(tmp) for f in files), *(Path(d) for d, _, _ in os.walk(tmp)))
@@ -369,7 +369,7 @@ def _check_files(path: Path, meta: dict) -> None:
         size = f.stat().st_size
         if size != want["size"]:
             raise _Bad(f"is corrupt (array file {rel} is {size} bytes, {want['size']} were written)")
-        if _file_sha256(f) != want["sha256"]:
+        if file_sha256(f) != want["sha256"]:
             raise _Bad(f"is corrupt (array file {rel} fails its checksum)")
 
 
