@@ -322,3 +322,20 @@ def test_place_scale_sets_the_place_terms_length_scale():
         envs.make("pointmass-4goal", place_scale=0.3)
     with pytest.raises(ValueError, match="place_scale must be a positive length"):
         arm.ArmEnv(arm.TASKS["springwall-pretrain"], place_scale=-1.0)
+
+
+def test_cpu_hang_warning_names_arm_programs_of_256_envs_and_more():
+    """train.cpu_hang_warning (docs/reliability.md's CPU hang): a line for 256 or more arm envs in one program on
+    the CPU, also under a transfer's skill env (found through `.env`); none below it, none for the point mass."""
+    from types import SimpleNamespace
+
+    from skill_mjx.train import CPU_ARM_ENVS_HANG, cpu_hang_warning
+
+    assert jax.default_backend() == "cpu" and CPU_ARM_ENVS_HANG == 256
+    arm = envs.make("springwall-pretrain")
+    line = cpu_hang_warning(arm, 256)
+    assert line.startswith("warning: 256 envs of the arm task springwall-pretrain in one program on the CPU")
+    assert "docs/reliability.md" in line and "\n" not in line
+    assert cpu_hang_warning(SimpleNamespace(env=SimpleNamespace(env=arm)), 2 * 128) == line  # a wrapped arm, 2 points
+    assert cpu_hang_warning(arm, 255) is None
+    assert cpu_hang_warning(envs.make("pointmass-4goal"), 16_384) is None

@@ -25,6 +25,7 @@ import functools
 import itertools
 import json
 import signal
+import sys
 import time
 from pathlib import Path
 from typing import Callable
@@ -37,7 +38,7 @@ from skill_mjx.config import ConfigError, check_resume_changes, from_dict, read_
 from skill_mjx.evaluation import make_evaluator
 from skill_mjx.learner import hparams_from, make_train_step
 from skill_mjx.metrics import MetricsWriter, to_python
-from skill_mjx.train import _StopFlag, chunk_record, make_run_dir, out_of_time, write_run_config
+from skill_mjx.train import _StopFlag, chunk_record, cpu_hang_warning, make_run_dir, out_of_time, write_run_config
 
 TRACED = ("alpha1", "alpha2", "alpha3", "lr_policy", "lr_q", "lr_inference", "lr_embedding", "lr_embedding_switch", "tau", "seed")
 
@@ -166,6 +167,8 @@ def run_points(base, configs: list, points: list[dict], env_of: Callable, extras
     pick = lambda tree, i: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
     env0 = env_of(pick(extras, 0))  # static sizes, names and the per-chunk budget
     learner = make_train_step(base, env0)
+    if warning := cpu_hang_warning(env0, base.num_envs * len(configs)):  # the points' envs are one program
+        print(warning, file=sys.stderr, flush=True)
     learner_of = lambda ex: make_train_step(base, env_of(ex), donate=False, lift=False)  # noqa: E731  (traced per lane)
     hps = jax.tree.map(lambda *xs: jnp.stack(xs), *[hparams_from(c) for c in configs])
     keys = jnp.stack([jax.random.PRNGKey(c.seed) for c in configs])

@@ -362,6 +362,8 @@ def train(
     env = env if env is not None else envs.for_config(config)
     config, learner = build_learner(config, env)
     multi, lead = jax.process_count() > 1, distributed.is_writer()
+    if lead and (warning := cpu_hang_warning(env, config.num_envs // max(1, config.devices))):
+        print(warning, file=sys.stderr, flush=True)
     writes, verbose = write and lead, verbose and lead
     one = unshard if config.devices > 1 else (lambda x: x)  # noqa: E731  (params are the same on every shard)
     episode_length = config.episode_length or env.episode_length
@@ -489,6 +491,25 @@ def train(
         if verbose:
             print(f"final {line} ({steps:,} env steps)", flush=True)
     return RunResult(learner, state, history, evals, run_dir, interrupted, time_limited)
+
+
+CPU_ARM_ENVS_HANG = 256  # arm envs in one program from which MJX has hung on the CPU (docs/reliability.md)
+
+
+def cpu_hang_warning(env, envs_in_program: int) -> str | None:
+    """A one-line warning when `envs_in_program` envs of an arm task (also under a transfer's skill env)
+    are to run in one program on the CPU: MJX programs of `CPU_ARM_ENVS_HANG` or more arm envs never
+    finished their first chunk there in session 38 (docs/reliability.md, bench/mjx_cpu_hang.py); else None."""
+    from skill_mjx.envs.arm import ArmEnv
+
+    inner = env
+    while not isinstance(inner, ArmEnv) and hasattr(inner, "env"):
+        inner = inner.env
+    if isinstance(inner, ArmEnv) and envs_in_program >= CPU_ARM_ENVS_HANG and jax.default_backend() == "cpu":
+        return (f"warning: {envs_in_program:,} envs of the arm task {inner.name} in one program on the CPU; MJX programs "
+                f"of {CPU_ARM_ENVS_HANG} or more arm envs have hung in their first chunk on a CPU "
+                "(docs/reliability.md): use fewer envs here, or a GPU")
+    return None
 
 
 def out_of_time(config: Config, t_start: float) -> bool:
