@@ -87,7 +87,7 @@ def test_lean_copy_keeps_the_learner_and_takes_the_rest_from_fill(world, run, tm
     fraction of the whole; a train state continues from it, learning once the empty replay refills."""
     lean_dir = tmp_path / "lean"
     ck.save_lean_copy(run, lean_dir)
-    assert ck.list_checkpoints(lean_dir) == [120] and ck.is_lean(lean_dir, 120) and not ck.is_lean(run, 120)
+    assert ck.list_checkpoints(lean_dir) == [120] and ck.read_meta(lean_dir, 120)["lean"] and "lean" not in ck.read_meta(run, 120)
     size = lambda d: sum(f.stat().st_size for f in d.rglob("*") if f.is_file())  # noqa: E731
     assert size(ck.checkpoint_dir(lean_dir) / "120") < size(ck.checkpoint_dir(run) / "120")
     meta = ck.read_meta(lean_dir, 120)

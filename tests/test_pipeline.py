@@ -497,7 +497,7 @@ def test_sweep_carried_without_its_replay_resumes_elsewhere(tmp_path):
     assert not (new / "runs" / "xla-cache").exists() and (new / "fig4-results.json").read_text() == '{"pretrain": {}}'
     for i in (0, 1):
         a, b = (d / "runs" / "sw" / "points" / str(i) for d in (src, new))
-        assert checkpoint.list_checkpoints(b) == [2 * CHUNK] and checkpoint.is_lean(b, 2 * CHUNK)
+        assert checkpoint.list_checkpoints(b) == [2 * CHUNK] and checkpoint.read_meta(b, 2 * CHUNK)["lean"]
         for name in ("metrics.jsonl", "eval.jsonl", "point.json", "config.yaml"):
             assert (a / name).read_bytes() == (b / name).read_bytes(), name
         _, sa, _, _, _ = restore_run(a)

@@ -172,10 +172,6 @@ def save(run_dir: str | os.PathLike, step: int, state, config: Config, extra: di
         raise ValueError(f"step must be a non-negative integer, got {step!r}")
     if keep < 1:
         raise ValueError(f"keep must be >= 1, got {keep}")
-    ckdir = checkpoint_dir(run_dir)
-    ckdir.mkdir(parents=True, exist_ok=True)
-    for stale in [*ckdir.glob(".tmp-*"), *ckdir.glob(".trash-*")]:  # left by saves that died (one writer per run)
-        shutil.rmtree(stale, ignore_errors=True)
     paths, leaves = _host_leaves(state)
     meta = {
         "format_version": FORMAT_VERSION,
@@ -191,25 +187,35 @@ def save(run_dir: str | os.PathLike, step: int, state, config: Config, extra: di
         json.dumps(meta, allow_nan=False)
     except (TypeError, ValueError) as e:
         raise ValueError(f"checkpoint metadata is not JSON-able (check `extra`): {e}") from e
-    tmp = ckdir / f".tmp-{int(step)}-{uuid.uuid4().hex[:8]}"
-    tmp.mkdir()
-    try:
-        _write_arrays(tmp / _ARRAYS, {f"leaf{i}": x for i, x in enumerate(leaves) if x.size})
-        meta["files"] = {
-            str(f.relative_to(tmp)): {"size": f.stat().st_size, "sha256": file_sha256(f)}
-            for f in sorted((tmp / _ARRAYS).rglob("*")) if f.is_file()
-        }
-        (tmp / _META).write_text(json.dumps(meta, indent=1, allow_nan=False))
-        _fsync(*(Path(d) / f for d, _, files in os.walk(tmp) for f in files), *(Path(d) for d, _, _ in os.walk(tmp)))
-        _commit(tmp, ckdir / str(int(step)))
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    ckdir = checkpoint_dir(run_dir)
+    saved = _write_committed(ckdir, int(step), meta, {f"leaf{i}": x for i, x in enumerate(leaves) if x.size})
     steps = list_checkpoints(run_dir)
     for old in steps[: max(0, len(steps) - keep)]:
         if old != step:
             _remove(ckdir / str(old))
-    return ckdir / str(int(step))
+    return saved
+
+
+def _write_committed(ckdir: Path, step: int, meta: dict, arrays: dict[str, np.ndarray]) -> Path:
+    """Checkpoint `step` in `ckdir` from its metadata (without ``files``) and arrays, atomically: written
+    into a ``.tmp-*`` folder, every file and folder fsynced, then renamed to the step's name (replacing
+    one there). Leftovers of saves that died are removed first (one writer per run). Returns the folder."""
+    ckdir.mkdir(parents=True, exist_ok=True)
+    for stale in [*ckdir.glob(".tmp-*"), *ckdir.glob(".trash-*")]:
+        shutil.rmtree(stale, ignore_errors=True)
+    tmp = ckdir / f".tmp-{step}-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir()
+    try:
+        _write_arrays(tmp / _ARRAYS, arrays)
+        meta = {**meta, "files": {str(f.relative_to(tmp)): {"size": f.stat().st_size, "sha256": file_sha256(f)}
+                                  for f in sorted((tmp / _ARRAYS).rglob("*")) if f.is_file()}}
+        (tmp / _META).write_text(json.dumps(meta, indent=1, allow_nan=False))
+        _fsync(*(Path(d) / f for d, _, files in os.walk(tmp) for f in files), *(Path(d) for d, _, _ in os.walk(tmp)))
+        _commit(tmp, ckdir / str(step))
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return ckdir / str(step)
 
 
 def _dropped(path: str, prefixes=LEAN_DROPPED) -> bool:
@@ -232,29 +238,8 @@ def save_lean_copy(run_dir: str | os.PathLike, dest_dir: str | os.PathLike, step
     kept = [x for x, k in zip(leaves, keep) if k]
     new = {**meta, "lean": list(LEAN_DROPPED), "checksum": _checksum(kept),
            "leaves": [{**leaf, "dropped": True} if not k else leaf for leaf, k in zip(meta["leaves"], keep)]}
-    ckdir = checkpoint_dir(dest_dir)
-    ckdir.mkdir(parents=True, exist_ok=True)
-    tmp = ckdir / f".tmp-{src_step}-{uuid.uuid4().hex[:8]}"
-    tmp.mkdir()
-    try:
-        _write_arrays(tmp / _ARRAYS, {f"leaf{i}": x for i, (x, k) in enumerate(zip(leaves, keep)) if k and x.size})
-        new["files"] = {str(f.relative_to(tmp)): {"size": f.stat().st_size, "sha256": file_sha256(f)}
-                        for f in sorted((tmp / _ARRAYS).rglob("*")) if f.is_file()}
-        (tmp / _META).write_text(json.dumps(new, indent=1, allow_nan=False))
-        _fsync(*(Path(d) / f for d, _, files in os.walk(tmp) for f in files), *(Path(d) for d, _, _ in os.walk(tmp)))
-        _commit(tmp, ckdir / str(src_step))
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return ckdir / str(src_step)
-
-
-def is_lean(run_dir: str | os.PathLike, step: int) -> bool:
-    """Whether checkpoint `step` of `run_dir` is a lean copy (`save_lean_copy`); False if unreadable."""
-    try:
-        return bool(_read_meta(checkpoint_dir(run_dir) / str(int(step))).get("lean"))
-    except _Bad:
-        return False
+    arrays = {f"leaf{i}": x for i, (x, k) in enumerate(zip(leaves, keep)) if k and x.size}
+    return _write_committed(checkpoint_dir(dest_dir), src_step, new, arrays)
 
 
 def _checkpointer() -> ocp.Checkpointer:
@@ -484,11 +469,11 @@ def restore(run_dir: str | os.PathLike, target, config: Config, step: int | None
         fresh = [None] * len(flat)
     out = []
     for x, t, f in zip(leaves, flat, fresh):
-        if x is None:  # a dropped leaf: the fresh state's, where it already is (e.g. on every process's devices)
-            x = f if isinstance(f, jax.Array) and not isinstance(t, np.ndarray) else np.asarray(jax.device_get(f))
-            out.append(x if isinstance(x, jax.Array) or isinstance(t, np.ndarray) else _place(x, getattr(t, "sharding", None)))
-        else:
-            out.append(x if isinstance(t, np.ndarray) else _place(x, getattr(t, "sharding", None)))
+        if x is None and isinstance(f, jax.Array) and not isinstance(t, np.ndarray):
+            out.append(f)  # a dropped leaf: the fresh state's, where it already is (e.g. on every process's devices)
+            continue
+        x = np.asarray(jax.device_get(f)) if x is None else x
+        out.append(x if isinstance(t, np.ndarray) else _place(x, getattr(t, "sharding", None)))
     return jax.tree_util.tree_unflatten(treedef, out), meta
 
 

@@ -338,7 +338,8 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
         )
         ep_return = ts.actor.ep_return + nxt.reward
         ended = nxt.done * (1.0 - nonfinite)  # episodes that finished normally
-        per_task = jax.nn.one_hot(task, T) * ended[:, None]  # [E, T]
+        task_hot = jax.nn.one_hot(task, T)  # [E, T]
+        per_task = task_hot * ended[:, None]
         # per env: the chunk adds them up and reduces over the envs once at its end (a reduction
         # here, every iteration, became one slow multi-output kernel with the auto-reset's selects)
         metrics = {
@@ -350,7 +351,7 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
         # the env's other per-step metrics (the arm's goal_distance, grasped, ...): per task, summed over the
         # steps that ran (the guard zeroes a non-finite step's), for the log's per-step means (train.chunk_record)
         if others := [k for k in nxt.metrics if k not in ("success", "nonfinite")]:
-            stepped = jax.nn.one_hot(task, T) * (1.0 - nonfinite)[:, None]  # [E, T]
+            stepped = task_hot * (1.0 - nonfinite)[:, None]
             metrics["task_steps"] = stepped
             metrics.update({f"env/{k}_sum": stepped * nxt.metrics[k][:, None] for k in others})
         actor = ActorState(

@@ -116,7 +116,7 @@ def resume_sweep(run_dir: str | Path, changes: dict | None = None, verbose: bool
     return run_points(base, configs, points, lambda _: env, None, run_dir.name, verbose=verbose, resume=run_dir)
 
 
-def _resume_points(run_dir: Path, configs: list, target, fresh: Callable | None = None):
+def _resume_points(run_dir: Path, configs: list, target, fresh: Callable):
     """(states stacked over points, chunk) from the newest checkpoint step that every point of the
     sweep folder `run_dir` holds and restores into `target` (one point's state shapes). `fresh`:
     the sweep's init, stacked over points, for lean copies (`checkpoint.save_lean_copy`: their replay,
@@ -125,11 +125,10 @@ def _resume_points(run_dir: Path, configs: list, target, fresh: Callable | None 
     dirs = [run_dir / "points" / str(i) for i in range(len(configs))]
     common = set.intersection(*(set(checkpoint.list_checkpoints(d)) for d in dirs))
     problems = []
-    init = functools.cache(fresh) if fresh else None
-    fill = (lambda i: lambda: jax.tree.map(lambda x: x[i], init())) if init else (lambda i: None)  # noqa: E731
+    init = functools.cache(fresh)
     for step in sorted(common, reverse=True):  # a kill mid-save leaves the newest step in some points only
         try:
-            restored = [checkpoint.restore(d, target, c, step=step, fill=fill(i))
+            restored = [checkpoint.restore(d, target, c, step=step, fill=lambda i=i: jax.tree.map(lambda x: x[i], init()))
                         for i, (d, c) in enumerate(zip(dirs, configs))]
         except checkpoint.IncompatibleCheckpointError:
             raise

@@ -362,7 +362,7 @@ def train(
     env = env if env is not None else envs.for_config(config)
     config, learner = build_learner(config, env)
     multi, lead = jax.process_count() > 1, distributed.is_writer()
-    if lead and (warning := cpu_hang_warning(env, config.num_envs // max(1, config.devices))):
+    if lead and (warning := cpu_hang_warning(env, config.num_envs // config.devices)):
         print(warning, file=sys.stderr, flush=True)
     writes, verbose = write and lead, verbose and lead
     one = unshard if config.devices > 1 else (lambda x: x)  # noqa: E731  (params are the same on every shard)
