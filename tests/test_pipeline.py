@@ -495,6 +495,7 @@ def test_sweep_carried_without_its_replay_resumes_elsewhere(tmp_path):
     with pytest.raises(SystemExit, match="exists already"):
         carry.unpack(tmp_path / "out" / "carry.json", new)
     assert not (new / "runs" / "xla-cache").exists() and (new / "fig4-results.json").read_text() == '{"pretrain": {}}'
+    mib = [0.0, 0.0]  # the points' kept and dropped array bytes, from their restored states
     for i in (0, 1):
         a, b = (d / "runs" / "sw" / "points" / str(i) for d in (src, new))
         assert checkpoint.list_checkpoints(b) == [2 * CHUNK] and checkpoint.read_meta(b, 2 * CHUNK)["lean"]
@@ -506,9 +507,12 @@ def test_sweep_carried_without_its_replay_resumes_elsewhere(tmp_path):
                         _leaves((sb.params, sb.target_q, sb.opt_state, sb.norm, sb.key, sb.updates))):
             np.testing.assert_array_equal(x, y)
         assert int(sb.replay.count) == 0 < int(sa.replay.count)
+        for field, x in vars(sa).items():
+            mib[field in checkpoint.LEAN_DROPPED] += sum(np.asarray(v).nbytes for v in jax.tree.leaves(x)) / 2**20
         ea, eb = (load_skills(d / "skills" / "sw" / "points" / str(i))[0] for d in (src, new))
         for x, y in zip(_leaves((ea.policy, ea.embedding)), _leaves((eb.policy, eb.embedding))):
             np.testing.assert_array_equal(x, y)
+    assert [manifest["array_mib"][k] for k in ("kept", "dropped")] == pytest.approx(mib, rel=1e-9)
     _, summary, _ = resume_sweep(new / "runs" / "sw", {"total_env_steps": 3 * CHUNK}, verbose=False)
     assert [s["env_steps"] for s in summary] == [3 * CHUNK] * 2
     part = tmp_path / "out" / manifest["parts"][0]["file"]

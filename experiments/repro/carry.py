@@ -5,11 +5,12 @@
     python experiments/repro/carry.py unpack OUT/carry.json DEST
 
 The device machine keeps run folders only while it is held, and what a call brings back is a few files
-of at most 16 MiB; a run's checkpoints are mostly its replay (37 MiB a springwall point, 128 envs,
-100,000 rows) and its envs' states (3 MiB). `pack` copies SRC without them: every file but the
+of at most 16 MiB; a run's checkpoints are mostly its replay (100,000 rows) and its envs' states (by the
+arrays' shapes at fig4_gpu.sh's 128 envs, 37 and 3 of a springwall point's 42 MiB; `pack` prints and
+records the split it made, ``array_mib``). `pack` copies SRC without them: every file but the
 checkpoints and the XLA compile cache (``xla-cache``), skills exports whole (networks only), and for every run folder in it one lean copy
 of its newest checkpoint (`skill_mjx.checkpoint.save_lean_copy`: networks, target, optimiser, observation
-statistics, hyper-parameters, RNG key and counters; 1.3 MiB a springwall point). For the points of a
+statistics, hyper-parameters, RNG key and counters). For the points of a
 sweep (``points/<i>``) it is the newest step all of them hold, as `sweep.resume_sweep` needs. The copy
 is one gzip tarball split into OUT/<name>.tgz.<k> parts of at most ``--part-mib`` MiB, and OUT/<name>.json
 (written last) lists them with their sizes and sha256s.
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shutil
 import sys
@@ -33,7 +35,10 @@ import tarfile
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from skill_mjx import checkpoint, export
+from skill_mjx.metrics import write_json
 
 SKIP_DIRS = ("checkpoints", "xla-cache")  # never copied: a run's checkpoints (lean copies instead), the compile cache
 
@@ -72,6 +77,11 @@ def _lean_group(src: Path, stage: Path, group: list[Path]) -> int | None:
                                      f"(common steps: {sorted(common) or 'none'}){'; ' if problems else ''}{'; '.join(problems)}")
 
 
+def _leaf_mib(leaf: dict) -> float:
+    """A checkpoint leaf's array size (MiB) from its metadata's shape and dtype."""
+    return math.prod(leaf["shape"]) * np.dtype(leaf["dtype"]).itemsize / 2**20
+
+
 def pack(src: str | Path, out: str | Path, name: str = "carry", part_mib: float = 15.0) -> dict:
     """Pack `src` into `out` (see the module's doc); returns the manifest."""
     src, out = Path(src).resolve(), Path(out)
@@ -86,11 +96,13 @@ def pack(src: str | Path, out: str | Path, name: str = "carry", part_mib: float 
     with tempfile.TemporaryDirectory(dir=out, prefix=f".{name}-") as tmp:
         stage = Path(tmp) / "stage"
         shutil.copytree(src, stage, ignore=lambda d, names: [n for n in names if n in SKIP_DIRS])
-        steps = {}
+        steps, mib = {}, {"kept": 0.0, "dropped": 0.0}  # the lean copies' arrays by their shapes (uncompressed)
         for group in run_folders(src):
             if (step := _lean_group(src, stage, group)) is not None:
                 for d in group:
                     steps[str(d.relative_to(src))] = step
+                    for leaf in checkpoint.read_meta(stage / d.relative_to(src), step)["leaves"]:
+                        mib["dropped" if leaf.get("dropped") else "kept"] += _leaf_mib(leaf)
         tarball = Path(tmp) / f"{name}.tgz"
         with tarfile.open(tarball, "w:gz") as tar:
             tar.add(stage, arcname=".")
@@ -102,10 +114,10 @@ def pack(src: str | Path, out: str | Path, name: str = "carry", part_mib: float 
                 p.write_bytes(f.read(part))
                 parts.append({"file": p.name, "size": p.stat().st_size, "sha256": checkpoint.file_sha256(p)})
         manifest = {"source": str(src), "size": size, "sha256": checkpoint.file_sha256(tarball), "parts": parts,
-                    "lean_steps": steps, "dropped": list(checkpoint.LEAN_DROPPED)}
+                    "lean_steps": steps, "dropped": list(checkpoint.LEAN_DROPPED), "array_mib": mib}
         for entry in parts:  # the parts, then the manifest: its presence says the set is whole
             os.replace(Path(tmp) / entry["file"], out / entry["file"])
-        manifest_path.write_text(json.dumps(manifest, indent=1))
+        write_json(manifest_path, manifest)
     return manifest
 
 
@@ -157,7 +169,8 @@ def main(argv=None) -> int:
     if args.cmd == "pack":
         m = pack(args.src, args.out, args.name, args.part_mib)
         print(f"packed {args.src}: {m['size'] / 2**20:.1f} MiB in {len(m['parts'])} part(s) under {args.out}; "
-              f"lean checkpoints of {len(m['lean_steps'])} run folder(s) at steps {sorted(set(m['lean_steps'].values()))}")
+              f"lean checkpoints of {len(m['lean_steps'])} run folder(s) at steps {sorted(set(m['lean_steps'].values()))}, "
+              f"keeping {m['array_mib']['kept']:.1f} MiB of arrays, leaving out {m['array_mib']['dropped']:.1f} MiB")
     else:
         print(f"unpacked into {unpack(args.manifest, args.dest)}")
     return 0
