@@ -350,6 +350,35 @@ def test_qbias_discounted_returns_and_bias_by_hand():
     assert s["bias_se"] == pytest.approx(np.std([2.0, 1.0], ddof=1) / np.sqrt(2)) and s["rel"] == pytest.approx(0.6)
 
 
+def test_qbias_splits_g_into_its_terms_and_counts_the_inference_term_within_the_episode():
+    """qbias.bias_table on two hand-built 3-step rollouts (γ = 0.5, episode length 2): G's three parts
+    are the discounted sums of r, α2 log q and −α3 log π and add up to G; G_L drops the inference
+    term of step 2 (past the episode, where the learner never trained); the lowest episode's G."""
+    import qbias
+
+    q = np.array([[10.0, 0.0, 0.0], [6.0, 0.0, 0.0]])
+    r = np.array([[1.0, 1.0, 1.0], [2.0, 2.0, 2.0]])
+    inf = np.array([[-1.0, -1.0, -100.0], [0.0, 0.0, -4.0]])  # a far-off log q past the episode
+    ent = np.array([[0.5, 0.5, 0.5], [0.0, 0.0, 0.0]])
+    live = np.ones((2, 3))
+    out = qbias.bias_table(q, (r, inf, ent), live, 0.5, [0], episode_length=2)["0"]
+    w = np.array([1.0, 0.5, 0.25])  # γ^k
+    g = [(r[i] + inf[i] + ent[i]) @ w for i in range(2)]
+    assert out["g_reward"] == pytest.approx(np.mean([r[i] @ w for i in range(2)]))  # (1.75 + 3.5) / 2
+    assert out["g_inference"] == pytest.approx(np.mean([inf[i] @ w for i in range(2)]))  # (−26.5 − 1) / 2
+    assert out["g_entropy"] == pytest.approx(0.4375)
+    assert out["g"] == pytest.approx(np.mean(g)) == pytest.approx(out["g_reward"] + out["g_inference"] + out["g_entropy"])
+    assert out["g_min"] == pytest.approx(min(g)) == pytest.approx(1.75 - 26.5 + 0.875)
+    g_ep = [g[0] + 100 * 0.25, g[1] + 4 * 0.25]  # step 2's inference term left out
+    assert out["g_episode"] == pytest.approx(np.mean(g_ep))
+    assert out["bias_episode"] == pytest.approx(np.mean([10 - g_ep[0], 6 - g_ep[1]]))
+    assert out["bias_episode_se"] == pytest.approx(np.std([10 - g_ep[0], 6 - g_ep[1]], ddof=1) / np.sqrt(2))
+    assert out["tail"] == pytest.approx(0.5 ** 3 * 10)
+    blocks = qbias.log_q_blocks(inf * 0.01, 0.01, 2)  # α2 = 0.01: log q back from α2 log q
+    assert [b["steps"] for b in blocks] == [[0, 1], [2, 2]]
+    assert blocks[0]["mean"] == pytest.approx(-0.5) and blocks[0]["median"] == pytest.approx(-0.5) and blocks[0]["min"] == pytest.approx(-1.0)
+    assert blocks[1]["mean"] == pytest.approx(-52.0) and blocks[1]["min"] == pytest.approx(-100.0)
+
 def test_qbias_reads_the_tuned_alpha3_from_the_log(tmp_path):
     """qbias.alpha3_in_effect: the config's α3 when fixed; under the tuned α3 the last logged
     learner/alpha3 (the export's metrics.jsonl), and a named refusal when none is logged."""

@@ -1,6 +1,7 @@
 """Does the critic over-value its policy? Q(s, a, z, t) against Monte-Carlo returns of π, per task.
 
-    python experiments/repro/qbias.py RUN [RUN ...] [--episodes 32] [--horizon 800] [--at 0,100,200] [--json OUT]
+    python experiments/repro/qbias.py RUN [RUN ...] [--episodes 32] [--horizon 800] [--at 0,100,200]
+                                      [--blocks 50] [--json OUT]
 
 RUN: run folders or exported skill points (`fig4.py`'s DIR/skills/<name>/points/<i>). For each
 task, `episodes` episodes from the env's reset, acting as in training: z ~ p(z|t) redrawn every
@@ -13,6 +14,16 @@ of the task going on. At each step t of --at: the critic's Q(s_t, a_t, z_t, t) a
 G_t = Σ_k γ^k r̂_{t+k} up to the horizon (the part left out is ≤ γ^(horizon − t) · max |Q|, printed as
 `tail`). Reports per task the mean of Q and of G over the episodes, Q − G with its standard error,
 and (Q − G) / |G|. A positive Q − G well beyond its error: the critic over-values the policy.
+G is also split into its three sums (the JSON's ``g_reward``, ``g_inference``, ``g_entropy``:
+Σ γ^k r, Σ γ^k α2 log q, Σ γ^k (−α3 log π); they add up to G) with the lowest episode's G
+(``g_min``), so a heavy tail in G is traced to the term it comes from. Past the episode length the
+states are ones the learner never trained on (it resets there), and the inference network's log q
+on them can be far off (docs/results.md §4s: log q ~ −10 a step within springwall's 200 steps, down to
+−58,000 past step 350), so ``g_episode`` (column G_L) is G with the inference term counted within the
+episode only, and ``bias_episode`` / ``bias_episode_se`` are Q − G_L: the comparison for a run with
+α2 > 0 (G_L = G without the inference term). ``--blocks W`` also prints, for a run with α2 > 0, log q per
+block of W steps over the episodes (mean, median, lowest; the JSON's ``log_q_blocks`` under each task),
+which shows where it goes off.
 """
 
 from __future__ import annotations
@@ -68,7 +79,8 @@ def rolling_segments(obs: jax.Array, history: int) -> jax.Array:
 
 
 def _episodes_fn(nets, env, z_period: int, episodes: int, horizon: int, use_inference: bool):
-    """jit(params, norm, tasks [n], alpha2, alpha3, key) -> (Q, r̂, live), each [L, n]: every run-specific
+    """jit(params, norm, tasks [n], alpha2, alpha3, key) -> (Q, r, α2 log q, −α3 log π, live), each [L, n]
+    (r̂ is the sum of the middle three): every run-specific
     value is an argument, so the program is the same for every point and task of one set of shapes
     (and a persistent compile cache, JAX_COMPILATION_CACHE_DIR, serves the later ones from the first)."""
 
@@ -88,8 +100,8 @@ def _episodes_fn(nets, env, z_period: int, episodes: int, horizon: int, use_infe
             q = nets.q_value(params.q, obs, a, z, tasks)
             log_q = nets.infer(params.inference, seg, a).log_prob(z) if use_inference else 0.0
             nxt = jax.vmap(env.step)(s, a)
-            r_hat = nxt.reward + alpha2 * log_q - alpha3 * logp
-            return (nxt, z, alive * (1.0 - nxt.done), seg), (q, r_hat, alive)
+            terms = (nxt.reward, alpha2 * log_q * jnp.ones_like(nxt.reward), -alpha3 * logp)
+            return (nxt, z, alive * (1.0 - nxt.done), seg), (q, *terms, alive)
 
         z0 = jnp.zeros((episodes, nets.z_dim))
         seg0 = jnp.repeat(norm.normalize(state.obs)[:, None], nets.history + 1, axis=1)
@@ -100,8 +112,8 @@ def _episodes_fn(nets, env, z_period: int, episodes: int, horizon: int, use_infe
 
 
 def rollout(model, fn, task: int, episodes: int, key: jax.Array, alpha2: float, alpha3: float):
-    """Episodes of π acting as in training: (Q(s_t, a_t) [n, L], r̂ [n, L], live [n, L]) as numpy, with
-    r̂_t = r_t + α2 log q(z_t|a_t, s^H_t) − α3 log π(a_t|s_t, z_t). fn: the model's `_episodes_fn`, built
+    """Episodes of π acting as in training: (Q(s_t, a_t), r_t, α2 log q(z_t|a_t, s^H_t), −α3 log π(a_t|s_t, z_t),
+    live) as numpy, each [n, L]; r̂_t is the sum of the middle three. fn: the model's `_episodes_fn`, built
     once for all its tasks (one compile)."""
     out = fn(model.params, model.norm, jnp.full((episodes,), task, jnp.int32), jnp.float32(alpha2),
              jnp.float32(alpha3), key)
@@ -116,18 +128,48 @@ def bias_stats(q: np.ndarray, g: np.ndarray) -> dict:
             "rel": float(np.mean(d) / abs(np.mean(g))) if np.mean(g) != 0 else float("nan")}
 
 
-def run_bias(run: Path, episodes: int, horizon: int, at: list[int], seed: int) -> dict:
+G_PARTS = ("g_reward", "g_inference", "g_entropy")  # G's sums over r, α2 log q and −α3 log π
+
+
+def bias_table(q: np.ndarray, terms, live: np.ndarray, gamma: float, at: list[int], episode_length: int) -> dict:
+    """{t: stats} for each t of `at`, from rollouts q [n, L] and the r̂ terms (r, α2 log q, −α3 log π),
+    each [n, L]: Q against G (bias_stats), G's three parts and its lowest episode, and Q − G_L, where
+    G_L counts the inference term only at steps < episode_length (the module's doc says why)."""
+    parts = {k: discounted_returns(x, gamma, live) for k, x in zip(G_PARTS, terms)}
+    g = sum(parts.values())
+    in_episode = (np.arange(q.shape[1]) < episode_length).astype(np.float64)
+    g_ep = g - parts["g_inference"] + discounted_returns(np.asarray(terms[1]) * in_episode, gamma, live)
+    tail = gamma ** (q.shape[1] - np.asarray(at)) * float(np.max(np.abs(q)))
+    out = {}
+    for s, tl in zip(at, tail):
+        ep = bias_stats(q[:, s], g_ep[:, s])
+        out[str(s)] = {**bias_stats(q[:, s], g[:, s]), "tail": float(tl), "g_min": float(np.min(g[:, s])),
+                       **{k: float(np.mean(v[:, s])) for k, v in parts.items()},
+                       "g_episode": ep["g"], "bias_episode": ep["bias"], "bias_episode_se": ep["bias_se"]}
+    return out
+
+
+def log_q_blocks(inf: np.ndarray, alpha2: float, width: int) -> list[dict]:
+    """log q = (α2 log q) / α2 [n, L] per block of `width` steps: [{"steps": [first, last], "mean", "median", "min"}]."""
+    log_q = np.asarray(inf, np.float64) / alpha2
+    return [{"steps": [b, min(b + width, log_q.shape[1]) - 1], "mean": float(np.mean(blk)),
+             "median": float(np.median(blk)), "min": float(np.min(blk))}
+            for b in range(0, log_q.shape[1], width) for blk in [log_q[:, b:b + width]]]
+
+
+def run_bias(run: Path, episodes: int, horizon: int, at: list[int], seed: int, blocks: int = 0) -> dict:
     model = load(run)
     if getattr(model, "kind", "") == "transfer":
         raise SystemExit(f"{run} is a transfer run; qbias checks a pretraining run's critic")
     gamma, alpha2, alpha3 = float(model.config.gamma), float(model.config.alpha2), alpha3_in_effect(model, run)
+    episode_length = int(model.config.episode_length) or int(model.env.episode_length)
     fn = _episodes_fn(model.nets, model.env, int(model.config.z_period), episodes, horizon, bool(alpha2))
     out = {}
     for t, name in enumerate(model.env.task_names):
-        q, r_hat, live = rollout(model, fn, t, episodes, jax.random.PRNGKey(seed + t), alpha2, alpha3)
-        g = discounted_returns(r_hat, gamma, live)
-        tail = gamma ** (horizon - np.asarray(at)) * float(np.max(np.abs(q)))
-        out[name] = {str(s): {**bias_stats(q[:, s], g[:, s]), "tail": float(tl)} for s, tl in zip(at, tail)}
+        q, *terms, live = rollout(model, fn, t, episodes, jax.random.PRNGKey(seed + t), alpha2, alpha3)
+        out[name] = bias_table(q, terms, live, gamma, at, episode_length)
+        if blocks and alpha2:
+            out[name]["log_q_blocks"] = log_q_blocks(terms[1], alpha2, blocks)
     return out
 
 
@@ -138,6 +180,7 @@ def main(argv=None) -> int:
     p.add_argument("--horizon", type=int, default=800, help="steps per episode (past the task's episode length)")
     p.add_argument("--at", default="0,100,200", help="steps t at which Q(s_t, a_t) is compared with G_t")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--blocks", type=int, default=0, help="also log q per block of this many steps (runs with α2 > 0)")
     p.add_argument("--json", help="also write {run: {task: {t: stats}}} to this file")
     args = p.parse_args(argv)
     try:
@@ -146,19 +189,29 @@ def main(argv=None) -> int:
         p.error(f"--at takes comma-separated steps, got {args.at!r}")
     if args.episodes < 2 or args.horizon < 1 or not at or at[0] < 0 or at[-1] >= args.horizon:
         p.error("need --episodes ≥ 2 and every --at step in [0, --horizon)")
+    if args.blocks < 0:
+        p.error(f"--blocks takes a number of steps ≥ 1 (0: off), got {args.blocks}")
     rows, report = [], {}
     for run in map(Path, args.runs):
-        report[str(run)] = res = run_bias(run, args.episodes, args.horizon, at, args.seed)
+        report[str(run)] = res = run_bias(run, args.episodes, args.horizon, at, args.seed, args.blocks)
         for task, by_t in res.items():
+            for b in by_t.get("log_q_blocks", []):
+                print(f"{run} {task}: log q over steps {b['steps'][0]}–{b['steps'][1]}: mean {b['mean']:.1f}, "
+                      f"median {b['median']:.1f}, lowest {b['min']:.1f}", flush=True)
             for t, s in by_t.items():
+                if t == "log_q_blocks":
+                    continue
                 rows.append(f"| {run} | {task} | {t} | {s['q']:.2f} | {s['g']:.2f} | {s['bias']:+.2f} ± {s['bias_se']:.2f} | "
-                            f"{100 * s['rel']:+.0f} % | {s['tail']:.2g} |")
+                            f"{100 * s['rel']:+.0f} % | " + " / ".join(f"{s[k]:.2f}" for k in G_PARTS)
+                            + f" | {s['g_min']:.2f} | {s['g_episode']:.2f} | {s['bias_episode']:+.2f} ± "
+                            f"{s['bias_episode_se']:.2f} | {s['tail']:.2g} |")
                 print(rows[-1], flush=True)
         if args.json:  # after every run, so a run cut short keeps the points it finished
             write_json(args.json, report)
-    print(f"| run | task | t | Q(s_t, a_t) | G_t (Monte Carlo) | Q − G ± s.e. | (Q − G) / abs(G) | tail ≤ |  "
+    print(f"| run | task | t | Q(s_t, a_t) | G_t (Monte Carlo) | Q − G ± s.e. | (Q − G) / abs(G) | "
+          f"G of r / α2 log q / −α3 log π | lowest G | G_L | Q − G_L ± s.e. | tail ≤ |  "
           f"({args.episodes} episodes a task, horizon {args.horizon})")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     print("\n".join(rows))
     return 0
 
