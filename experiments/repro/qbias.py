@@ -18,10 +18,10 @@ G is also split into its three sums (the JSON's ``g_reward``, ``g_inference``, `
 Σ γ^k r, Σ γ^k α2 log q, Σ γ^k (−α3 log π); they add up to G) with the lowest episode's G
 (``g_min``), so a heavy tail in G is traced to the term it comes from. Past the episode length the
 states are ones the learner never trained on (it resets there), and the inference network's log q
-on them can be far off (docs/results.md §4s: log q ~ −10 a step within springwall's 200 steps, down to
-−58,000 past step 350), so ``g_episode`` (column G_L) is G with the inference term counted within the
-episode only, and ``bias_episode`` / ``bias_episode_se`` are Q − G_L: the comparison for a run with
-α2 > 0 (G_L = G without the inference term). ``--blocks W`` also prints, for a run with α2 > 0, log q per
+on a few of them can be far off (docs/results.md §4s: log q ~ −10 a step within springwall's 200 steps,
+as low as −5 M on single steps past step 300), so ``g_episode`` (column G_L) is G with the inference term
+counted within the episode only, and ``bias_episode`` / ``bias_episode_se`` are Q − G_L: the comparison
+for a run with α2 > 0 (with α2 = 0, G_L = G). ``--blocks W`` also prints, for a run with α2 > 0, log q per
 block of W steps over the episodes (mean, median, lowest; the JSON's ``log_q_blocks`` under each task),
 which shows where it goes off.
 """

@@ -23,8 +23,6 @@ Methods (DESIGN "Transfer"):
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -35,6 +33,7 @@ import jax.numpy as jnp
 from skill_mjx import networks as nw
 from skill_mjx.envs import State
 from skill_mjx.losses import Networks
+from skill_mjx.metrics import write_json
 
 METHODS = ("ours", "scratch", "taskid", "noinference")
 TASKID_LOGIT_SCALE = 5.0
@@ -245,9 +244,7 @@ def run_transfer(config, family: str, method: str, ckpt: str | None, **train_kw)
     skills, _ = _skills_for(family, method, ckpt)
     result = train(cfg, env=transfer_env(family, method, skills, z_period), **train_kw)
     if result.run_dir is not None:
-        tmp = Path(result.run_dir) / "transfer.json.tmp"
-        tmp.write_text(json.dumps(_transfer_info(family, method, ckpt, z_period)))
-        os.replace(tmp, Path(result.run_dir) / "transfer.json")
+        write_json(Path(result.run_dir) / "transfer.json", _transfer_info(family, method, ckpt, z_period))
     return result, skills
 
 
