@@ -413,6 +413,22 @@ def run_learner(cfg, env, out: Out, rec: dict, measure_s: float, deadline: float
     out.emit(rec)
 
 
+def run_point(out: Out, rec: dict, deadline: float, measure) -> None:
+    """One measurement point of a job: `measure()` fills and emits `rec`. Past the job's deadline the point
+    is recorded as skipped; an error (an out-of-memory, say) is recorded, not raised, so the job's other
+    points still run."""
+    import gc
+
+    if time.perf_counter() > deadline - 5:
+        out.emit({**rec, "skipped": "job deadline"})
+        return
+    try:
+        measure()
+    except Exception as e:  # noqa: BLE001
+        out.emit({**rec, "error": f"{type(e).__name__}: {str(e)[:400]}"})
+    gc.collect()
+
+
 def measure_train(job: dict, out: Out, deadline: float) -> None:
     from skill_mjx import envs
 
@@ -423,17 +439,8 @@ def measure_train(job: dict, out: Out, deadline: float) -> None:
         B = batch_for(rr, E, U)
         rec = {"kind": "train", "task": task, "envs": E, "rr_target": rr, "batch": B, "seq_len": SEQ_LEN,
                "updates_per_iter": U, "chunk_iters": job["chunk_iters"], "rr": actual_rr(U, B, SEQ_LEN, E)}
-        if time.perf_counter() > deadline - 5:
-            out.emit({**rec, "skipped": "job deadline"})
-            continue
-        try:
-            cfg = bench_config(task, E, B, U, job["chunk_iters"])
-            run_learner(cfg, env, out, rec, job["measure_s"], deadline)
-        except Exception as e:  # noqa: BLE001  (one RR failing, e.g. OOM, must not lose the others)
-            out.emit({**rec, "error": f"{type(e).__name__}: {str(e)[:400]}"})
-        import gc
-
-        gc.collect()
+        run_point(out, rec, deadline, lambda: run_learner(bench_config(task, E, B, U, job["chunk_iters"]), env, out,
+                                                          rec, job["measure_s"], deadline))
 
 
 def measure_ours(job: dict, out: Out, deadline: float) -> None:
@@ -477,18 +484,10 @@ def measure_scaling(job: dict, out: Out, deadline: float) -> None:
             rec = {"kind": "scaling", "task": task, "envs_per_device": E, "devices": D, "visible_devices": visible,
                    "envs": E * D, "batch": B * D, "seq_len": SEQ_LEN, "updates_per_iter": U, "chunk_iters": C,
                    "rr_target": rr, "rr": actual_rr(U, B, SEQ_LEN, E)}
-            if time.perf_counter() > deadline - 5:
-                out.emit({**rec, "skipped": "job deadline"})
-                continue
-            try:
-                cfg = bench_config(task, E * D, B * D, U, C, devices=D).replace(replay_capacity=replay_capacity(E) * D)
-                run_learner(cfg, env, out, rec, job["measure_s"], deadline,
-                            build=lambda c, e: build_learner(c, e, devices=jax.devices()[: c.devices])[1])
-            except Exception as e:  # noqa: BLE001  (one device count failing must not lose the others)
-                out.emit({**rec, "error": f"{type(e).__name__}: {str(e)[:400]}"})
-            import gc
-
-            gc.collect()
+            run_point(out, rec, deadline, lambda: run_learner(
+                bench_config(task, E * D, B * D, U, C, devices=D).replace(replay_capacity=replay_capacity(E) * D),
+                env, out, rec, job["measure_s"], deadline,
+                build=lambda c, e: build_learner(c, e, devices=jax.devices()[: c.devices])[1]))
     asked = set(job.get("devices") or ())
     if asked - set(counts):
         out.emit({"kind": "scaling", "task": task, "envs_per_device": E, "skipped":
@@ -560,13 +559,8 @@ def measure_ablation(job: dict, out: Out, deadline: float) -> None:
         for gate in ("cond", "mask"):
             rec = {**base, "what": "gate", "variant": gate, "rr_target": rr, "batch": B, "seq_len": SEQ_LEN,
                    "updates_per_iter": U, "chunk_iters": job["chunk_iters"], "rr": actual_rr(U, B, SEQ_LEN, E)}
-            if time.perf_counter() > deadline - 5:
-                out.emit({**rec, "skipped": "job deadline"})
-                continue
-            try:
-                run_learner(bench_config(task, E, B, U, job["chunk_iters"]), env, out, rec, job["measure_s"], deadline, gate=gate)
-            except Exception as ex:  # noqa: BLE001
-                out.emit({**rec, "error": f"{type(ex).__name__}: {str(ex)[:400]}"})
+            run_point(out, rec, deadline, lambda: run_learner(bench_config(task, E, B, U, job["chunk_iters"]), env, out,
+                                                              rec, job["measure_s"], deadline, gate=gate))
 
 
 # --------------------------------------------------------------------------- learner
@@ -615,15 +609,10 @@ def measure_learner(job: dict, out: Out, deadline: float) -> None:
         rec = {"kind": "learner", "batch": B, "seq_len": SEQ_LEN, "envs": 16, "updates_per_iter": job["updates_per_iter"],
                "chunk_iters": job["chunk_iters"], "obs_size": env.obs_size, "action_size": env.action_size,
                "compute_dtype": dtype, "fold_bias": fold, **({"q_critics": critics} if critics > 1 else {})}
-        if time.perf_counter() > deadline - 5:
-            out.emit({**rec, "skipped": "job deadline"})
-            continue
-        try:
-            cfg = bench_config("null", 16, B, job["updates_per_iter"], job["chunk_iters"], learning_starts=0, compute_dtype=dtype,
-                               fold_bias=fold, q_critics=critics)
-            run_learner(cfg, env, out, rec, job["measure_s"], deadline)
-        except Exception as e:  # noqa: BLE001
-            out.emit({**rec, "error": f"{type(e).__name__}: {str(e)[:400]}"})
+        run_point(out, rec, deadline, lambda: run_learner(
+            bench_config("null", 16, B, job["updates_per_iter"], job["chunk_iters"], learning_starts=0,
+                         compute_dtype=dtype, fold_bias=fold, q_critics=critics),
+            env, out, rec, job["measure_s"], deadline))
 
 
 # ------------------------------------------------------------------------------ brax
