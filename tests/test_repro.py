@@ -423,3 +423,24 @@ def test_evalstats_window_means_max_and_nonzero_by_hand():
     s0, s1 = evalstats.stats([a, b], window=1000)
     assert s0["window_means"] == {0: 0.25, 1000: 0.125} and s0["max"] == (0.5, 1, 900)
     assert (s0["nonzero"], s0["evaluations"]) == (2, 4) and (s1["nonzero"], s1["max"]) == (1, (0.5, 0, 500))
+
+
+def test_embedding_table_per_dimension_kl_and_std_bounds():
+    """embedding.py: the per-dimension KL of two diagonal Gaussians by hand and summed against distrax's
+    KL (embeddings.Gaussian.kl); log stds at the bounds marked; a Bernoulli's bit probabilities."""
+    import embedding
+    import jax.numpy as jnp
+
+    from skill_mjx.embeddings import LOG_STD_MAX, LOG_STD_MIN, Gaussian, RelaxedBernoulli
+
+    # one dimension by hand: KL(N(0, 1) ‖ N(1, e^2)) = 1 + (1 + 1) / (2 e^2) − 1/2
+    assert embedding.gaussian_kl_per_dim([0.0], [0.0], [1.0], [1.0])[0] == pytest.approx(0.5 + np.exp(-2.0))
+    mean = jnp.array([[0.3, -1.0, 10.5], [2.0, 4.0, 9.5]])
+    log_std = jnp.array([[LOG_STD_MAX, LOG_STD_MAX, LOG_STD_MIN], [LOG_STD_MAX, 0.5, LOG_STD_MIN]])
+    d = embedding.describe(Gaussian(mean, log_std), ["a", "b"])
+    assert d["tasks"]["a"]["at_bound"] == ["max", "max", "min"] and d["tasks"]["b"]["at_bound"] == ["max", "", "min"]
+    ref = float(Gaussian(mean[0], log_std[0]).kl(Gaussian(mean[1], log_std[1])))
+    assert sum(d["kl_dims"]) == pytest.approx(ref, rel=1e-5)
+    assert d["kl_dims"][2] == pytest.approx(0.5 * np.exp(10.0), rel=1e-6)  # the thin dimension carries it: Δ = 1, σ = e^-5
+    b = embedding.describe(RelaxedBernoulli(jnp.array([[0.0, np.log(3.0)]])), ["a"])
+    assert b["tasks"]["a"]["p"] == pytest.approx([0.5, 0.75])
