@@ -331,6 +331,28 @@ def test_std_bound_setting_reaches_the_policy_and_both_gaussians():
         np.testing.assert_allclose(nets.spec.make(big).log_std, want, atol=1e-5)
 
 
+def test_embedding_log_std_max_caps_p_z_given_t_and_not_q():
+    """`embedding_log_std_max` lowers the upper bound of p(z|t)'s log std only: through Networks.embed a
+    log std pushed past it comes out at it, q(z|a,s^H)'s (Networks.infer's spec.make) keeps 2; the
+    default is the shared bound; out of (-5, 2] is refused, naming the key."""
+    from skill_mjx.config import ConfigError, validate
+    from skill_mjx.learner import make_networks
+
+    env = envs.make("pointmass-4goal")
+    big = jnp.concatenate([jnp.zeros(3), jnp.full(3, 4.0)])  # mean 0, log std 4
+    nets = make_networks(Config(task="pointmass-4goal", embedding_log_std_max=0.0), env)
+    np.testing.assert_allclose(nets.spec.make(big, prior=True).log_std, 0.0)
+    np.testing.assert_allclose(nets.spec.make(big).log_std, 2.0)  # q(z|.)
+    params = nets.embedding.init(jax.random.PRNGKey(0), jnp.zeros(env.num_tasks))
+    params = jax.tree.map(lambda x: x + 3.0, params)  # every raw log std 3 + ... > 0
+    assert float(jnp.max(nets.embed(params, jnp.arange(env.num_tasks)).log_std)) == pytest.approx(0.0)
+    default = make_networks(Config(task="pointmass-4goal"), env)
+    np.testing.assert_allclose(default.spec.make(big, prior=True).log_std, 2.0)
+    for bad in (-5.0, 2.5):
+        with pytest.raises(ConfigError, match="embedding_log_std_max"):
+            validate(Config(task="pointmass-4goal", embedding_log_std_max=bad))
+
+
 def test_alpha3_tuned_toward_the_target_entropy_by_hand():
     """lr_alpha3 > 0: after one update, α3 · exp(−lr_alpha3 · (H − target · A)) with H that update's
     `entropy/policy`; a target above H raises α3, one below lowers it. One compiled learner (the

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from skill_mjx import load
+from skill_mjx.checkpoint import CheckpointError
 from skill_mjx.embeddings import LOG_STD_MAX, LOG_STD_MIN, Gaussian, RelaxedBernoulli
 from skill_mjx.metrics import write_json
 
@@ -76,7 +77,10 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     report, lines = {}, []
     for run in args.runs:
-        model = load(Path(run))
+        try:
+            model = load(Path(run))
+        except (CheckpointError, OSError, ValueError) as e:  # not a run folder, no checkpoint yet, damaged
+            raise SystemExit(f"error: {run}: {e}") from None
         if getattr(model, "kind", "") == "transfer":
             raise SystemExit(f"{run} is a transfer run; embedding.py reads a pretraining run's p(z|t)")
         names = list(model.env.task_names)

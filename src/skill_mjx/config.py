@@ -76,6 +76,7 @@ class Config:
     normalize_obs: bool = True
     compute_dtype: str = "float32"  # hidden layers' arithmetic; "bfloat16": mixed precision (params, outputs, losses f32)
     std_bound: str = "clip"  # how π's and the Gaussian p(z|t) / q(z|.)'s log std stay in [-5, 2]: "clip" or "soft" (networks.bound_log_std)
+    embedding_log_std_max: float = 2.0  # upper bound of the Gaussian p(z|t)'s log std (q(z|.) and π keep 2), in (-5, 2]
     fold_bias: bool = True  # each layer's bias inside its matmul ([x, 1] @ [W; b]): same params, fewer GPU kernels (networks.FoldedDense); False: nn.Dense
     # evaluation (fixed protocol, skill_mjx.evaluation) and output
     eval_every: int = 20_000  # env steps between evaluations; 0 = only at the end
@@ -159,6 +160,8 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"retrace_lambda must be in [0, 1], got {cfg.retrace_lambda}")
     if not 0.0 < cfg.tau <= 1.0:
         raise ConfigError(f"tau must be in (0, 1], got {cfg.tau}")
+    if not -5.0 < cfg.embedding_log_std_max <= 2.0:  # embeddings.LOG_STD_MIN, LOG_STD_MAX (config.py imports no jax)
+        raise ConfigError(f"embedding_log_std_max must be in (-5, 2] (the log-std bounds), got {cfg.embedding_log_std_max}")
     if cfg.lr_alpha3 > 0 and not ALPHA3_RANGE[0] <= cfg.alpha3 <= ALPHA3_RANGE[1]:
         raise ConfigError(f"lr_alpha3 > 0 tunes α3 from its start value, which must be in "
                           f"[{ALPHA3_RANGE[0]:g}, {ALPHA3_RANGE[1]:g}], got alpha3={cfg.alpha3}")

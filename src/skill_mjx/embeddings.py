@@ -151,12 +151,14 @@ class Constant:
 @dataclasses.dataclass(frozen=True)
 class EmbeddingSpec:
     """Static description of an embedding class: kind, dimension, temperature, and how a Gaussian's
-    log std is bounded (``networks.bound_log_std``: p(z|t) and q(z|a,s^H) alike)."""
+    log std is bounded (``networks.bound_log_std``: p(z|t) and q(z|a,s^H) alike, in [LOG_STD_MIN,
+    LOG_STD_MAX], except that p(z|t)'s upper bound is ``prior_log_std_max``, Config.embedding_log_std_max)."""
 
     kind: str = "gaussian"
     dim: int = 3
     temperature: float = 0.5
     std_bound: str = "clip"
+    prior_log_std_max: float = LOG_STD_MAX
 
     def __post_init__(self):
         params_size(self.kind, self.dim)
@@ -164,6 +166,8 @@ class EmbeddingSpec:
             raise ValueError(f"latent_dim must be positive, got {self.dim}")
         if not self.temperature > 0:
             raise ValueError(f"temperature must be positive, got {self.temperature}")
+        if not LOG_STD_MIN < self.prior_log_std_max <= LOG_STD_MAX:
+            raise ValueError(f"prior_log_std_max must be in ({LOG_STD_MIN:g}, {LOG_STD_MAX:g}], got {self.prior_log_std_max}")
 
     @property
     def params_size(self) -> int:
@@ -174,11 +178,13 @@ class EmbeddingSpec:
         """Whether p(z|t) has parameters (False for the taskid and none baselines)."""
         return self.kind in ("gaussian", "bernoulli")
 
-    def make(self, params: jax.Array):
-        """Distribution from raw network outputs [..., params_size]."""
+    def make(self, params: jax.Array, prior: bool = False):
+        """Distribution from raw network outputs [..., params_size]; prior: p(z|t)'s (its log std's
+        upper bound is `prior_log_std_max`), else q(z|a, s^H)'s."""
         if not self.learned:
             raise ValueError(f"embedding {self.kind!r} has no parameters; use Networks.embed")
         if self.kind == "gaussian":
             mean, log_std = jnp.split(params, 2, axis=-1)
-            return Gaussian(mean, bound_log_std(log_std, LOG_STD_MIN, LOG_STD_MAX, self.std_bound))
+            hi = self.prior_log_std_max if prior else LOG_STD_MAX
+            return Gaussian(mean, bound_log_std(log_std, LOG_STD_MIN, hi, self.std_bound))
         return RelaxedBernoulli(params, self.temperature)

@@ -69,7 +69,7 @@ def alpha3_step(alpha3: jax.Array, entropy: jax.Array, lr: float, target: float)
 
 def make_networks(config: Config, env) -> Networks:
     dim = {"taskid": env.num_tasks, "none": 0}.get(config.embedding, config.latent_dim)
-    spec = EmbeddingSpec(config.embedding, dim, config.temperature, config.std_bound)
+    spec = EmbeddingSpec(config.embedding, dim, config.temperature, config.std_bound, config.embedding_log_std_max)
     return Networks(
         policy=nw.Policy(config.policy_hidden, env.action_size, dtype=config.compute_dtype, fold_bias=config.fold_bias,
                          std_bound=config.std_bound),

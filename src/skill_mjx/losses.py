@@ -76,7 +76,7 @@ class Networks:
             return Constant(onehot)
         if self.spec.kind == "none":
             return Constant(jnp.zeros(onehot.shape[:-1] + (0,)))
-        return self.spec.make(self.embedding.apply(params, onehot))
+        return self.spec.make(self.embedding.apply(params, onehot), prior=True)
 
     @property
     def critics(self) -> int:
