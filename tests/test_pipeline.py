@@ -588,3 +588,24 @@ def test_progress_line_says_time_left_at_the_rate_since_the_compile_chunk():
     ]
     assert [duration(s) for s in (0.4, 89.4, 150, 3000, 5400, 11_100)] == [
         "~0 s", "~89 s", "~2 min", "~50 min", "~1 h 30 min", "~3 h 05 min"]
+
+
+def test_sweep_points_evaluated_one_at_a_time_equal_the_vmapped_evaluation():
+    """sweep.points_evaluator: the sequential path (lax.map, taken on the CPU where an arm sweep's joint
+    evaluation would be wide enough to hang MJX) stacks the same per-point results as the vmapped one,
+    pytrees of extras, params and norm included, with the one key shared by every point."""
+    from skill_mjx.sweep import points_evaluator
+
+    def evaluate_one(ex, params, norm, key):
+        noise = jax.random.normal(key, (2,))
+        return {"success": ex["a"] * params["w"] + norm, "return": params["w"].sum() + noise}
+
+    ex = {"a": jnp.arange(3.0)[:, None] * jnp.ones((3, 2))}
+    params = {"w": jnp.arange(6.0).reshape(3, 2)}
+    norm = jnp.array([0.5, -1.0, 2.0])[:, None]
+    key = jax.random.PRNGKey(3)
+    vm = points_evaluator(evaluate_one)(ex, params, norm, key)
+    seq = points_evaluator(evaluate_one, sequential=True)(ex, params, norm, key)
+    for k in ("success", "return"):
+        np.testing.assert_allclose(seq[k], vm[k], rtol=1e-6)
+    np.testing.assert_allclose(seq["success"][2], 2.0 * np.array([4.0, 5.0]) + 2.0)  # by hand: point 2

@@ -151,6 +151,15 @@ def _cut_logs(point_dir: Path, chunks: int, steps: int) -> None:
     _cut_jsonl(ev, sum(1 for r in rows if r.get("env_steps", 0) <= steps))
 
 
+def points_evaluator(evaluate_one: Callable, sequential: bool = False) -> Callable:
+    """jit(extras, params, norm, key) -> every point's evaluation, stacked over the points (leading axis):
+    `evaluate_one(ex, params, norm, key)` vmapped over them, or with `sequential` one point at a time
+    (`lax.map`: the same results in a program as wide as one point's; docs/reliability.md, the CPU hang)."""
+    if sequential:
+        return jax.jit(lambda ex, params, norm, key: jax.lax.map(lambda a: evaluate_one(*a, key), (ex, params, norm)))
+    return jax.jit(jax.vmap(evaluate_one, in_axes=(0, 0, 0, None)))
+
+
 def run_points(base, configs: list, points: list[dict], env_of: Callable, extras, name: str, write: bool = True,
                verbose: bool = True, point_files: list[dict] | None = None, resume: Path | None = None):
     """Train the points `configs` (differing only in traced settings and the seed) as one vmapped program.
@@ -178,7 +187,10 @@ def run_points(base, configs: list, points: list[dict], env_of: Callable, extras
     def evaluate_one(ex, params, norm, key):
         return make_evaluator(learner.nets, env_of(ex), episode_length, base.eval_episodes, base.eval_samples)(params, norm, key)
 
-    evaluate = jax.jit(jax.vmap(evaluate_one, in_axes=(0, 0, 0, None)))
+    # The points' evaluations as one program: vmapped, or on the CPU, where an arm program of all the points'
+    # evaluation envs (tasks x samples x episodes a point) would be wide enough to hang MJX, one point after another
+    eval_envs = len(configs) * learner.nets.num_tasks * base.eval_episodes * base.eval_samples
+    evaluate = points_evaluator(evaluate_one, sequential=cpu_hang_warning(env0, eval_envs) is not None)
     # env steps of the underlying task per chunk (a transfer macro step is z_period task steps)
     per_chunk = learner.env_steps_per_chunk * getattr(env0, "steps_per_action", 1)
     n_chunks = max(1, -(-base.total_env_steps // per_chunk))
