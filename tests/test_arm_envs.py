@@ -329,7 +329,7 @@ def test_cpu_hang_warning_names_arm_programs_of_256_envs_and_more():
     the CPU, also under a transfer's skill env (found through `.env`); none below it, none for the point mass."""
     from types import SimpleNamespace
 
-    from skill_mjx.train import CPU_ARM_ENVS_HANG, cpu_hang_warning
+    from skill_mjx.train import CPU_ARM_ENVS_HANG, cpu_hang_arm, cpu_hang_warning
 
     assert jax.default_backend() == "cpu" and CPU_ARM_ENVS_HANG == 256
     arm = envs.make("springwall-pretrain")
@@ -338,4 +338,5 @@ def test_cpu_hang_warning_names_arm_programs_of_256_envs_and_more():
     assert "docs/reliability.md" in line and "\n" not in line
     assert cpu_hang_warning(SimpleNamespace(env=SimpleNamespace(env=arm)), 2 * 128) == line  # a wrapped arm, 2 points
     assert cpu_hang_warning(arm, 255) is None
+    assert cpu_hang_arm(SimpleNamespace(env=arm), 256) is arm and cpu_hang_arm(arm, 255) is None  # the sweep's predicate
     assert cpu_hang_warning(envs.make("pointmass-4goal"), 16_384) is None

@@ -58,13 +58,11 @@ def describe(dist, task_names) -> dict:
 
 def rows(run: str, d: dict) -> list[str]:
     if d["kind"] == "gaussian":
-        kl = d.get("kl_dims")
-        out = []
-        for name, t in d["tasks"].items():
-            for j, (m, s, b) in enumerate(zip(t["mean"], t["log_std"], t["at_bound"])):
-                share = f"{kl[j]:.3g}" if kl is not None and name == next(iter(d["tasks"])) else ""
-                out.append(f"| {run} | {name} | {j} | {m:.3f} | {s:.3f}{' (' + b + ')' if b else ''} | {share} |")
-        return out
+        kl = d.get("kl_dims")  # printed on the first task's rows
+        return [f"| {run} | {name} | {j} | {m:.3f} | {s:.3f}{' (' + b + ')' if b else ''} | "
+                f"{f'{kl[j]:.3g}' if kl is not None and k == 0 else ''} |"
+                for k, (name, t) in enumerate(d["tasks"].items())
+                for j, (m, s, b) in enumerate(zip(t["mean"], t["log_std"], t["at_bound"]))]
     if d["kind"] == "bernoulli":
         return [f"| {run} | {name} | {j} | p = {p:.3f} | | |" for name, t in d["tasks"].items() for j, p in enumerate(t["p"])]
     return [f"| {run} | — | — | no embedding ({d['kind']}) | | |"]

@@ -37,7 +37,7 @@
 # (default 120 s; it compiles a rollout per point). Each JSON is rewritten after every point, so a cap keeps the
 # points done.
 # CARRY=1 (with $OUT set): at the end, experiments/repro/carry.py packs DIR without its replay (lean checkpoints,
-# skills exports, logs; for 12 springwall points not yet measured) into $OUT/carry-FAMILY.json and its parts, so a later
+# skills exports, logs; 26.5 MiB in 2 parts for 12 springwall points, session 39) into $OUT/carry-FAMILY.json and its parts, so a later
 # session goes on with it; CARRY_IN=path/to/carry-FAMILY.json: first unpack it into DIR (which must not exist yet), e.g.
 #   CARRY_IN=runs/carry/carry-springwall.json EXTEND=1 CARRY=1 ... bash experiments/repro/fig4_gpu.sh springwall /tmp/f4 pretrain-ours
 # (the device call carrying runs/carry, git-ignored, where the parts of the last call were put). The resumed

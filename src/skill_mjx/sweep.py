@@ -38,7 +38,7 @@ from skill_mjx.config import ConfigError, check_resume_changes, from_dict, read_
 from skill_mjx.evaluation import make_evaluator
 from skill_mjx.learner import hparams_from, make_train_step
 from skill_mjx.metrics import MetricsWriter, to_python
-from skill_mjx.train import _StopFlag, chunk_record, cpu_hang_warning, make_run_dir, out_of_time, write_run_config
+from skill_mjx.train import _StopFlag, chunk_record, cpu_hang_arm, cpu_hang_warning, make_run_dir, out_of_time, write_run_config
 
 TRACED = ("alpha1", "alpha2", "alpha3", "lr_policy", "lr_q", "lr_inference", "lr_embedding", "lr_embedding_switch", "tau", "seed")
 
@@ -190,7 +190,7 @@ def run_points(base, configs: list, points: list[dict], env_of: Callable, extras
     # The points' evaluations as one program: vmapped, or on the CPU, where an arm program of all the points'
     # evaluation envs (tasks x samples x episodes a point) would be wide enough to hang MJX, one point after another
     eval_envs = len(configs) * learner.nets.num_tasks * base.eval_episodes * base.eval_samples
-    evaluate = points_evaluator(evaluate_one, sequential=cpu_hang_warning(env0, eval_envs) is not None)
+    evaluate = points_evaluator(evaluate_one, sequential=cpu_hang_arm(env0, eval_envs) is not None)
     # env steps of the underlying task per chunk (a transfer macro step is z_period task steps)
     per_chunk = learner.env_steps_per_chunk * getattr(env0, "steps_per_action", 1)
     n_chunks = max(1, -(-base.total_env_steps // per_chunk))

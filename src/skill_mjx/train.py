@@ -496,20 +496,27 @@ def train(
 CPU_ARM_ENVS_HANG = 256  # arm envs in one program from which MJX has hung on the CPU (docs/reliability.md)
 
 
-def cpu_hang_warning(env, envs_in_program: int) -> str | None:
-    """A one-line warning when `envs_in_program` envs of an arm task (also under a transfer's skill env)
-    are to run in one program on the CPU: MJX programs of `CPU_ARM_ENVS_HANG` or more arm envs never
-    finished their first chunk there in session 38 (docs/reliability.md, bench/mjx_cpu_hang.py); else None."""
+def cpu_hang_arm(env, envs_in_program: int):
+    """The arm env (also under a transfer's skill env, found through ``.env``) when `envs_in_program` of its
+    envs are to run in one program on the CPU, where MJX programs of `CPU_ARM_ENVS_HANG` or more arm envs
+    have hung (session 38: never finished their first chunk; docs/reliability.md, bench/mjx_cpu_hang.py);
+    else None."""
     from skill_mjx.envs.arm import ArmEnv
 
     inner = env
     while not isinstance(inner, ArmEnv) and hasattr(inner, "env"):
         inner = inner.env
-    if isinstance(inner, ArmEnv) and envs_in_program >= CPU_ARM_ENVS_HANG and jax.default_backend() == "cpu":
-        return (f"warning: {envs_in_program:,} envs of the arm task {inner.name} in one program on the CPU; MJX programs "
-                f"of {CPU_ARM_ENVS_HANG} or more arm envs have hung in their first chunk on a CPU "
-                "(docs/reliability.md): use fewer envs here, or a GPU")
-    return None
+    hangs = isinstance(inner, ArmEnv) and envs_in_program >= CPU_ARM_ENVS_HANG and jax.default_backend() == "cpu"
+    return inner if hangs else None
+
+
+def cpu_hang_warning(env, envs_in_program: int) -> str | None:
+    """A one-line warning when `cpu_hang_arm` finds the program at risk; else None."""
+    if (arm := cpu_hang_arm(env, envs_in_program)) is None:
+        return None
+    return (f"warning: {envs_in_program:,} envs of the arm task {arm.name} in one program on the CPU; MJX programs "
+            f"of {CPU_ARM_ENVS_HANG} or more arm envs have hung in their first chunk on a CPU "
+            "(docs/reliability.md): use fewer envs here, or a GPU")
 
 
 def out_of_time(config: Config, t_start: float) -> bool:
