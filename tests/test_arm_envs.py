@@ -325,11 +325,12 @@ def test_place_scale_sets_the_place_terms_length_scale():
 
 
 def test_cpu_hang_warning_names_arm_programs_of_256_envs_and_more():
-    """train.cpu_hang_warning (docs/reliability.md's CPU hang): a line for 256 or more arm envs in one program on
-    the CPU, also under a transfer's skill env (found through `.env`); none below it, none for the point mass."""
+    """cpuhang.cpu_hang_warning (docs/reliability.md's CPU hang): a line for 256 or more arm envs in one program on
+    the CPU, also under a transfer's skill env (found through `.env`); none below it, none for the point mass;
+    cpu_hang_groups: the fewest equal groups below it that divide the envs (an evaluation's, evaluation.py)."""
     from types import SimpleNamespace
 
-    from skill_mjx.train import CPU_ARM_ENVS_HANG, cpu_hang_arm, cpu_hang_warning
+    from skill_mjx.cpuhang import CPU_ARM_ENVS_HANG, cpu_hang_arm, cpu_hang_groups, cpu_hang_warning
 
     assert jax.default_backend() == "cpu" and CPU_ARM_ENVS_HANG == 256
     arm = envs.make("springwall-pretrain")
@@ -340,3 +341,5 @@ def test_cpu_hang_warning_names_arm_programs_of_256_envs_and_more():
     assert cpu_hang_warning(arm, 255) is None
     assert cpu_hang_arm(SimpleNamespace(env=arm), 256) is arm and cpu_hang_arm(arm, 255) is None  # the sweep's predicate
     assert cpu_hang_warning(envs.make("pointmass-4goal"), 16_384) is None
+    assert [cpu_hang_groups(arm, n) for n in (255, 256, 512, 513, 257)] == [1, 2, 4, 3, 257]  # 257 is prime
+    assert cpu_hang_groups(envs.make("pointmass-4goal"), 16_384) == 1

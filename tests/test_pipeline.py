@@ -590,6 +590,31 @@ def test_progress_line_says_time_left_at_the_rate_since_the_compile_chunk():
         "~0 s", "~89 s", "~2 min", "~50 min", "~1 h 30 min", "~3 h 05 min"]
 
 
+def test_evaluation_in_groups_equals_one_batch():
+    """evaluation.make_evaluator's groups (one after another, `lax.map`: what it picks on the CPU for an arm
+    evaluation as wide as the MJX CPU hang) give the same episodes as one vmapped batch: each env's reset key
+    and z are the whole batch's (left-right: 2 tasks x 2 samples x 2 episodes, in 4 groups of 2); a count of
+    groups that does not divide the episodes is named."""
+    from skill_mjx import envs
+    from skill_mjx.evaluation import make_evaluator
+    from skill_mjx.learner import make_train_step
+
+    cfg = tiny_config()
+    env = envs.make(cfg.task)
+    learner = make_train_step(cfg, env, donate=False)
+    state = learner.init(jax.random.PRNGKey(0), hparams_from(cfg))
+    key = jax.random.PRNGKey(5)
+    run = lambda g: jax.jit(make_evaluator(learner.nets, env, 12, episodes=2, num_samples=2, groups=g))(  # noqa: E731
+        state.params, state.norm, key)
+    one, four = run(1), run(4)
+    assert one["trajectories"].shape[:3] == (2, 4, 13)
+    assert float(jnp.abs(one["trajectories"][:, :, 0] - one["trajectories"][:, :1, 0]).max()) > 0  # resets differ
+    for k in one:
+        np.testing.assert_allclose(four[k], one[k], rtol=1e-6, atol=1e-6, err_msg=k)
+    with pytest.raises(ValueError, match="groups=3 must divide the evaluation's 8 episodes"):
+        make_evaluator(learner.nets, env, 12, episodes=2, num_samples=2, groups=3)
+
+
 def test_sweep_points_evaluated_one_at_a_time_equal_the_vmapped_evaluation():
     """sweep.points_evaluator: the sequential path (lax.map, taken on the CPU where an arm sweep's joint
     evaluation would be wide enough to hang MJX) stacks the same per-point results as the vmapped one,

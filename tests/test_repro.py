@@ -427,7 +427,8 @@ def test_evalstats_window_means_max_and_nonzero_by_hand():
 
 def test_embedding_table_per_dimension_kl_and_std_bounds():
     """embedding.py: the per-dimension KL of two diagonal Gaussians by hand and summed against distrax's
-    KL (embeddings.Gaussian.kl); log stds at the bounds marked; a Bernoulli's bit probabilities."""
+    KL (embeddings.Gaussian.kl); log stds at the bounds marked (the shared ones, and a run's own cap); a
+    Bernoulli's bit probabilities."""
     import embedding
     import jax.numpy as jnp
 
@@ -442,5 +443,8 @@ def test_embedding_table_per_dimension_kl_and_std_bounds():
     ref = float(Gaussian(mean[0], log_std[0]).kl(Gaussian(mean[1], log_std[1])))
     assert sum(d["kl_dims"]) == pytest.approx(ref, rel=1e-5)
     assert d["kl_dims"][2] == pytest.approx(0.5 * np.exp(10.0), rel=1e-6)  # the thin dimension carries it: Δ = 1, σ = e^-5
+    # a run's own cap (embedding_log_std_max 0): a log std of 0 is at its upper bound, the shared one's 2 is not
+    capped = embedding.describe(Gaussian(mean[:1], jnp.array([[0.0, -0.5, LOG_STD_MIN]])), ["a"], upper=0.0)
+    assert capped["tasks"]["a"]["at_bound"] == ["max", "", "min"] and capped["log_std_max"] == 0.0
     b = embedding.describe(RelaxedBernoulli(jnp.array([[0.0, np.log(3.0)]])), ["a"])
     assert b["tasks"]["a"]["p"] == pytest.approx([0.5, 0.75])

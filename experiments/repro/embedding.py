@@ -35,18 +35,20 @@ def gaussian_kl_per_dim(m0, s0, m1, s1) -> np.ndarray:
     return s1 - s0 + 0.5 * (np.exp(2 * (s0 - s1)) + (m1 - m0) ** 2 * np.exp(-2 * s1) - 1.0)
 
 
-def at_bound(log_std, tol: float = 1e-3) -> list[str]:
-    """Per dimension: "min" / "max" where the log std sits at embeddings' bound, else ""."""
-    return ["min" if s <= LOG_STD_MIN + tol else "max" if s >= LOG_STD_MAX - tol else "" for s in np.asarray(log_std)]
+def at_bound(log_std, upper: float = LOG_STD_MAX, tol: float = 1e-3) -> list[str]:
+    """Per dimension: "min" / "max" where the log std sits at its lower bound (``embeddings.LOG_STD_MIN``) or
+    at ``upper`` (the run's ``embedding_log_std_max``, by default the shared ``LOG_STD_MAX``), else ""."""
+    return ["min" if s <= LOG_STD_MIN + tol else "max" if s >= upper - tol else "" for s in np.asarray(log_std)]
 
 
-def describe(dist, task_names) -> dict:
+def describe(dist, task_names, upper: float = LOG_STD_MAX) -> dict:
     """{kind, tasks: {name: per-dimension parameters}, kl_dims (Gaussian, the first two tasks)} of p(z|t)
-    for every task at once (`dist`: the embedding's distribution over a batch of the task ids 0..T-1)."""
+    for every task at once (`dist`: the embedding's distribution over a batch of the task ids 0..T-1;
+    `upper`: the upper bound of its log std, the run's ``embedding_log_std_max``)."""
     if isinstance(dist, Gaussian):
         mean, log_std = np.asarray(dist.mean, np.float64), np.asarray(dist.log_std, np.float64)
-        out = {"kind": "gaussian", "tasks": {n: {"mean": mean[i].tolist(), "log_std": log_std[i].tolist(),
-                                                 "at_bound": at_bound(log_std[i])} for i, n in enumerate(task_names)}}
+        out = {"kind": "gaussian", "log_std_max": upper, "tasks": {n: {"mean": mean[i].tolist(), "log_std": log_std[i].tolist(),
+                                                 "at_bound": at_bound(log_std[i], upper)} for i, n in enumerate(task_names)}}
         if len(task_names) > 1:
             out["kl_dims"] = gaussian_kl_per_dim(mean[0], log_std[0], mean[1], log_std[1]).tolist()
         return out
@@ -73,7 +75,7 @@ def main(argv=None) -> int:
     p.add_argument("runs", nargs="+")
     p.add_argument("--json", help="also write {run: description} to this file")
     args = p.parse_args(argv)
-    report, lines = {}, []
+    report, lines, uppers = {}, [], set()
     for run in args.runs:
         try:
             model = load(Path(run))
@@ -82,9 +84,12 @@ def main(argv=None) -> int:
         if getattr(model, "kind", "") == "transfer":
             raise SystemExit(f"{run} is a transfer run; embedding.py reads a pretraining run's p(z|t)")
         names = list(model.env.task_names)
-        report[run] = d = describe(model.nets.embed(model.params.embedding, jnp.arange(len(names))), names)
+        upper = float(getattr(model.config, "embedding_log_std_max", LOG_STD_MAX))
+        report[run] = d = describe(model.nets.embed(model.params.embedding, jnp.arange(len(names))), names, upper)
         lines += rows(run, d)
-    print(f"| run | task | dim | mean (Bernoulli: p) | log std (bounds {LOG_STD_MIN:g}, {LOG_STD_MAX:g}) | "
+        uppers.add(upper)
+    bounds = ", ".join(f"{u:g}" for u in sorted(uppers)) or f"{LOG_STD_MAX:g}"
+    print(f"| run | task | dim | mean (Bernoulli: p) | log std (bounds {LOG_STD_MIN:g}, {bounds}) | "
           "KL(t0 ‖ t1) of the dim |")
     print("| --- | --- | --- | --- | --- | --- |")
     print("\n".join(lines))

@@ -17,18 +17,23 @@ import jax
 import jax.numpy as jnp
 
 from skill_mjx import networks as nw
+from skill_mjx.cpuhang import cpu_hang_groups
 from skill_mjx.learner import Bound
 from skill_mjx.losses import Networks
 
 
-def rollout(env, policy: Callable, key: jax.Array, tasks: jax.Array, episode_length: int):
+def rollout(env, policy: Callable, key: jax.Array, tasks: jax.Array, episode_length: int, reset_keys=None):
     """Run one episode per entry of `tasks` (vmapped, no auto-reset).
 
     policy(obs [n, obs], key) -> action [n, A]. Returns (returns [n],
     final success [n], positions [n, L+1, obs] of the observations).
+    reset_keys: the envs' reset keys [n] (default: `key`'s first half split n ways; `make_evaluator`'s groups
+    pass their share of the whole batch's, so that grouping leaves each env's episode as it was).
     """
     k_reset, k_pol = jax.random.split(key)
-    state = jax.vmap(env.reset)(jax.random.split(k_reset, tasks.shape[0]), tasks)
+    if reset_keys is None:
+        reset_keys = jax.random.split(k_reset, tasks.shape[0])
+    state = jax.vmap(env.reset)(reset_keys, tasks)
 
     def body(s, k):
         a = policy(s.obs, k)
@@ -40,11 +45,20 @@ def rollout(env, policy: Callable, key: jax.Array, tasks: jax.Array, episode_len
     return jnp.sum(rew, 0), succ[-1], traj
 
 
-def make_evaluator(nets: Networks, env, episode_length: int, episodes: int = 4, num_samples: int = 8, deterministic=True):
-    """evaluate(params, norm, key) -> {"success": [T], "return": [T], "episode_success": [T, S*E], ...}."""
+def make_evaluator(nets: Networks, env, episode_length: int, episodes: int = 4, num_samples: int = 8, deterministic=True,
+                   groups: int | None = None):
+    """evaluate(params, norm, key) -> {"success": [T], "return": [T], "episode_success": [T, S*E], ...}.
+
+    groups: the T*S*E episodes run as this many equal groups one after another (`lax.map`) rather than as one
+    vmapped batch; None: 1, or on the CPU as many as keep an arm program below the MJX CPU hang's width
+    (`cpuhang.cpu_hang_groups`). The reset keys and z are the whole batch's either way, so with the mean action
+    (`deterministic`) the results do not depend on it."""
     T = nets.num_tasks
     n = episodes * num_samples
     tasks = jnp.repeat(jnp.arange(T), n)  # [T*n]
+    G = cpu_hang_groups(env, T * n) if groups is None else int(groups)
+    if G < 1 or (T * n) % G:
+        raise ValueError(f"groups={G} must divide the evaluation's {T * n} episodes (tasks x samples x episodes)")
 
     def evaluate(params, norm: nw.RunningStats, key: jax.Array):
         k_z, k_roll = jax.random.split(key)
@@ -52,13 +66,24 @@ def make_evaluator(nets: Networks, env, episode_length: int, episodes: int = 4, 
         z = jax.vmap(lambda k, t: nets.embed(params.embedding, t).sample(k))(z_keys, jnp.repeat(jnp.arange(T), num_samples))
         z = jnp.repeat(z, episodes, axis=0)  # [T*n, d]
 
-        def policy(obs, k):
-            mean, log_std = nets.policy.apply(params.policy, norm.normalize(obs), z)
-            if deterministic:
-                return jnp.tanh(mean)
-            return nw.tanh_gaussian_sample(k, mean, log_std)[0]
+        def policy_of(z):
+            def policy(obs, k):
+                mean, log_std = nets.policy.apply(params.policy, norm.normalize(obs), z)
+                if deterministic:
+                    return jnp.tanh(mean)
+                return nw.tanh_gaussian_sample(k, mean, log_std)[0]
 
-        ret, succ, traj = rollout(env, policy, k_roll, tasks, episode_length)
+            return policy
+
+        if G == 1:
+            ret, succ, traj = rollout(env, policy_of(z), k_roll, tasks, episode_length)
+        else:  # the same episodes, G groups of T*n/G envs one after another
+            reset_keys = jax.random.split(jax.random.split(k_roll)[0], T * n)
+            split = lambda x: x.reshape((G, -1) + x.shape[1:])  # noqa: E731
+            ret, succ, traj = jax.tree.map(
+                lambda x: x.reshape((T * n,) + x.shape[2:]),
+                jax.lax.map(lambda a: rollout(env, policy_of(a[0]), k_roll, a[1], episode_length, reset_keys=a[2]),
+                            (split(z), split(tasks), split(reset_keys))))
         return {
             "success": succ.reshape(T, n).mean(1),
             "return": ret.reshape(T, n).mean(1),
@@ -71,8 +96,9 @@ def make_evaluator(nets: Networks, env, episode_length: int, episodes: int = 4, 
 
 
 def compile_evaluator(nets: Networks, env, episode_length: int, episodes: int = 4, num_samples: int = 8):
-    """``jax.jit(make_evaluator(...))``; an env with frozen arrays of its own (a transfer's skill
-    env, ``env.arrays()``) gets them as an argument, not as constants (as `learner.make_train_step`)."""
+    """``jax.jit(make_evaluator(...))`` (its groups chosen by `make_evaluator`); an env with frozen arrays of
+    its own (a transfer's skill env, ``env.arrays()``) gets them as an argument, not as constants (as
+    `learner.make_train_step`)."""
     if not hasattr(env, "arrays"):
         return jax.jit(make_evaluator(nets, env, episode_length, episodes, num_samples))
 

@@ -31,6 +31,7 @@ import yaml
 
 from skill_mjx import checkpoint, distributed, envs, tblog
 from skill_mjx.config import Config, ConfigError, from_dict, read_file
+from skill_mjx.cpuhang import cpu_hang_warning
 from skill_mjx.evaluation import compile_evaluator
 from skill_mjx.learner import Learner, TrainState, hparams_from, make_train_step
 from skill_mjx.metrics import MetricsWriter, Progress, to_python
@@ -491,32 +492,6 @@ def train(
         if verbose:
             print(f"final {line} ({steps:,} env steps)", flush=True)
     return RunResult(learner, state, history, evals, run_dir, interrupted, time_limited)
-
-
-CPU_ARM_ENVS_HANG = 256  # arm envs in one program from which MJX has hung on the CPU (docs/reliability.md)
-
-
-def cpu_hang_arm(env, envs_in_program: int):
-    """The arm env (also under a transfer's skill env, found through ``.env``) when `envs_in_program` of its
-    envs are to run in one program on the CPU, where MJX programs of `CPU_ARM_ENVS_HANG` or more arm envs
-    have hung (session 38: never finished their first chunk; docs/reliability.md, bench/mjx_cpu_hang.py);
-    else None."""
-    from skill_mjx.envs.arm import ArmEnv
-
-    inner = env
-    while not isinstance(inner, ArmEnv) and hasattr(inner, "env"):
-        inner = inner.env
-    hangs = isinstance(inner, ArmEnv) and envs_in_program >= CPU_ARM_ENVS_HANG and jax.default_backend() == "cpu"
-    return inner if hangs else None
-
-
-def cpu_hang_warning(env, envs_in_program: int) -> str | None:
-    """A one-line warning when `cpu_hang_arm` finds the program at risk; else None."""
-    if (arm := cpu_hang_arm(env, envs_in_program)) is None:
-        return None
-    return (f"warning: {envs_in_program:,} envs of the arm task {arm.name} in one program on the CPU; MJX programs "
-            f"of {CPU_ARM_ENVS_HANG} or more arm envs have hung in their first chunk on a CPU "
-            "(docs/reliability.md): use fewer envs here, or a GPU")
 
 
 def out_of_time(config: Config, t_start: float) -> bool:
