@@ -47,8 +47,9 @@ def describe(dist, task_names, upper: float = LOG_STD_MAX) -> dict:
     `upper`: the upper bound of its log std, the run's ``embedding_log_std_max``)."""
     if isinstance(dist, Gaussian):
         mean, log_std = np.asarray(dist.mean, np.float64), np.asarray(dist.log_std, np.float64)
-        out = {"kind": "gaussian", "log_std_max": upper, "tasks": {n: {"mean": mean[i].tolist(), "log_std": log_std[i].tolist(),
-                                                 "at_bound": at_bound(log_std[i], upper)} for i, n in enumerate(task_names)}}
+        tasks = {n: {"mean": mean[i].tolist(), "log_std": log_std[i].tolist(), "at_bound": at_bound(log_std[i], upper)}
+                 for i, n in enumerate(task_names)}
+        out = {"kind": "gaussian", "log_std_max": upper, "tasks": tasks}
         if len(task_names) > 1:
             out["kl_dims"] = gaussian_kl_per_dim(mean[0], log_std[0], mean[1], log_std[1]).tolist()
         return out

@@ -51,8 +51,8 @@ def make_evaluator(nets: Networks, env, episode_length: int, episodes: int = 4, 
 
     groups: the T*S*E episodes run as this many equal groups one after another (`lax.map`) rather than as one
     vmapped batch; None: 1, or on the CPU as many as keep an arm program below the MJX CPU hang's width
-    (`cpuhang.cpu_hang_groups`). The reset keys and z are the whole batch's either way, so with the mean action
-    (`deterministic`) the results do not depend on it."""
+    (`cpuhang.cpu_hang_groups`). Each episode's reset key and z are the whole batch's either way, so with the
+    mean action (`deterministic`) the results do not depend on it (sampled actions draw each group's own noise)."""
     T = nets.num_tasks
     n = episodes * num_samples
     tasks = jnp.repeat(jnp.arange(T), n)  # [T*n]
@@ -78,12 +78,13 @@ def make_evaluator(nets: Networks, env, episode_length: int, episodes: int = 4, 
         if G == 1:
             ret, succ, traj = rollout(env, policy_of(z), k_roll, tasks, episode_length)
         else:  # the same episodes, G groups of T*n/G envs one after another
-            reset_keys = jax.random.split(jax.random.split(k_roll)[0], T * n)
+            reset_keys = jax.random.split(jax.random.split(k_roll)[0], T * n)  # those `rollout` makes of k_roll
+            group_keys = jax.random.split(k_roll, G)  # each group's own action noise (sampled actions only)
             split = lambda x: x.reshape((G, -1) + x.shape[1:])  # noqa: E731
             ret, succ, traj = jax.tree.map(
                 lambda x: x.reshape((T * n,) + x.shape[2:]),
-                jax.lax.map(lambda a: rollout(env, policy_of(a[0]), k_roll, a[1], episode_length, reset_keys=a[2]),
-                            (split(z), split(tasks), split(reset_keys))))
+                jax.lax.map(lambda a: rollout(env, policy_of(a[0]), a[3], a[1], episode_length, reset_keys=a[2]),
+                            (split(z), split(tasks), split(reset_keys), group_keys)))
         return {
             "success": succ.reshape(T, n).mean(1),
             "return": ret.reshape(T, n).mean(1),

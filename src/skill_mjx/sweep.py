@@ -35,10 +35,10 @@ import jax.numpy as jnp
 
 from skill_mjx import checkpoint, envs, tblog
 from skill_mjx.config import ConfigError, check_resume_changes, from_dict, read_file
+from skill_mjx.cpuhang import cpu_hang_arm, cpu_hang_warning
 from skill_mjx.evaluation import make_evaluator
 from skill_mjx.learner import hparams_from, make_train_step
 from skill_mjx.metrics import MetricsWriter, to_python
-from skill_mjx.cpuhang import cpu_hang_arm, cpu_hang_warning
 from skill_mjx.train import _StopFlag, chunk_record, make_run_dir, out_of_time, write_run_config
 
 TRACED = ("alpha1", "alpha2", "alpha3", "lr_policy", "lr_q", "lr_inference", "lr_embedding", "lr_embedding_switch", "tau", "seed")
