@@ -340,3 +340,30 @@ def test_all_checkpoints_bad(world, run):
         f"checkpoint {step} is missing its metadata file meta.json; no valid checkpoint left" for step in (120, 100)]
     with pytest.raises(CheckpointError, match=r"checkpoint 120 .* missing its metadata .* \(and 1 older checkpoint"):
         ck.restore(run, world["target"], world["cfg"])
+
+
+def test_at_common_step_tries_the_newest_step_all_folders_hold_then_older_ones(tmp_path):
+    """checkpoint.at_common_step (a sweep's resume, carry.py's lean copies): the newest step every folder
+    holds first (a step only some hold is skipped), an older one when the attempt raises CheckpointError,
+    an IncompatibleCheckpointError at once, and an error naming the common steps and each step's problem."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    for d, steps in ((a, (10, 20)), (b, (10, 20, 30))):
+        for s in steps:
+            (d / "checkpoints" / str(s)).mkdir(parents=True)
+    tried = []
+
+    def attempt(step, bad=(20,), error=CheckpointError):
+        tried.append(step)
+        if step in bad:
+            raise error(f"bad {step}")
+        return f"ok {step}"
+
+    assert ck.at_common_step([a, b], attempt, "x") == "ok 10" and tried == [20, 10]
+    with pytest.raises(CheckpointError, match=r"^none \(common steps: \[10, 20\]\); 20: bad 20; 10: bad 10$"):
+        ck.at_common_step([a, b], lambda s: attempt(s, bad=(10, 20)), "none")
+    tried.clear()
+    with pytest.raises(IncompatibleCheckpointError, match="bad 20"):
+        ck.at_common_step([a, b], lambda s: attempt(s, error=IncompatibleCheckpointError), "x")
+    assert tried == [20]
+    with pytest.raises(CheckpointError, match=r"^y \(common steps: none\)$"):
+        ck.at_common_step([a, tmp_path / "empty"], attempt, "y")

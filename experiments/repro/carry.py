@@ -61,20 +61,19 @@ def _lean_group(src: Path, stage: Path, group: list[Path]) -> int | None:
         for d in group:
             shutil.copytree(d / "checkpoints", stage / d.relative_to(src) / "checkpoints")
         return None
-    common = set.intersection(*(set(checkpoint.list_checkpoints(d)) for d in group))
-    problems = []
-    for step in sorted(common, reverse=True):
+
+    def copy_all(step):
         try:
             for d in group:
                 checkpoint.save_lean_copy(d, stage / d.relative_to(src), step)
-            return step
-        except checkpoint.CheckpointError as e:
-            problems.append(f"{step}: {e}")
+        except checkpoint.CheckpointError:
             for d in group:
                 shutil.rmtree(stage / d.relative_to(src) / "checkpoints", ignore_errors=True)
+            raise
+        return step
+
     names = ", ".join(str(d.relative_to(src)) for d in group[:3]) + (" ..." if len(group) > 3 else "")
-    raise checkpoint.CheckpointError(f"{names}: no checkpoint step that every folder holds copies "
-                                     f"(common steps: {sorted(common) or 'none'}){'; ' if problems else ''}{'; '.join(problems)}")
+    return checkpoint.at_common_step(group, copy_all, f"{names}: no checkpoint step that every folder holds copies")
 
 
 def _leaf_mib(leaf: dict) -> float:

@@ -111,6 +111,23 @@ def list_checkpoints(run_dir: str | os.PathLike) -> list[int]:
     return sorted(int(p.name) for p in ckdir.iterdir() if _STEP_RE.match(p.name) and p.is_dir())
 
 
+def at_common_step(run_dirs, attempt, what: str):
+    """``attempt(step)`` at the newest checkpoint step that every folder of `run_dirs` holds, then at each
+    older one until an attempt does not raise `CheckpointError` (a kill mid-save leaves the newest step in
+    some folders only, or one damaged); its result. An `IncompatibleCheckpointError` (the settings, not the
+    step) is raised at once. Else raises CheckpointError: `what`, the common steps and each step's problem."""
+    common = set.intersection(*(set(list_checkpoints(d)) for d in run_dirs))
+    problems = []
+    for step in sorted(common, reverse=True):
+        try:
+            return attempt(step)
+        except IncompatibleCheckpointError:
+            raise
+        except CheckpointError as e:
+            problems.append(f"{step}: {e}")
+    raise CheckpointError(f"{what} (common steps: {sorted(common) or 'none'}){'; ' if problems else ''}{'; '.join(problems)}")
+
+
 # ----------------------------------------------------------------------- saving
 
 

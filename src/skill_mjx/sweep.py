@@ -124,22 +124,15 @@ def _resume_points(run_dir: Path, configs: list, target, fresh: Callable):
     envs and acting state are the init's; called once, only for one). Raises
     checkpoint.CheckpointError (no step restores for all) or IncompatibleCheckpointError."""
     dirs = [run_dir / "points" / str(i) for i in range(len(configs))]
-    common = set.intersection(*(set(checkpoint.list_checkpoints(d)) for d in dirs))
-    problems = []
     init = functools.cache(fresh)
-    for step in sorted(common, reverse=True):  # a kill mid-save leaves the newest step in some points only
-        try:
-            restored = [checkpoint.restore(d, target, c, step=step, fill=lambda i=i: jax.tree.map(lambda x: x[i], init()))
-                        for i, (d, c) in enumerate(zip(dirs, configs))]
-        except checkpoint.IncompatibleCheckpointError:
-            raise
-        except checkpoint.CheckpointError as e:
-            problems.append(f"{step}: {e}")
-            continue
+
+    def restore_all(step):
+        restored = [checkpoint.restore(d, target, c, step=step, fill=lambda i=i: jax.tree.map(lambda x: x[i], init()))
+                    for i, (d, c) in enumerate(zip(dirs, configs))]
         states = jax.tree.map(lambda *xs: jnp.stack(xs), *[st for st, _ in restored])
         return states, int(restored[0][1]["extra"]["chunk"])
-    raise checkpoint.CheckpointError(f"{run_dir}: no checkpoint step that every point holds restores "
-                                     f"(common steps: {sorted(common) or 'none'}{'; ' if problems else ''}{'; '.join(problems)})")
+
+    return checkpoint.at_common_step(dirs, restore_all, f"{run_dir}: no checkpoint step that every point holds restores")
 
 
 def _cut_logs(point_dir: Path, chunks: int, steps: int) -> None:
