@@ -548,6 +548,7 @@ def test_sweep_stopped_by_a_signal_saves_every_point_and_resumes(tmp_path, monke
     monkeypatch.setattr(sweep_mod, "MetricsWriter", SignalAt)
     for sig in (signal.SIGINT, signal.SIGTERM):
         SignalAt.sig = sig
+        before = signal.getsignal(sig)  # the default, or SIG_IGN in a shell's background job
         run_dir, summary, _ = run_sweep(sweep, verbose=False, run_dir=str(tmp_path), overrides={"run_name": sig.name})
         older = {"eval_env_steps": 2 * CHUNK} if sig == signal.SIGTERM else {}
         assert [{k: s.get(k) for k in ("env_steps", "interrupted", "time_limited", "eval_env_steps")} for s in summary] == [
@@ -559,7 +560,7 @@ def test_sweep_stopped_by_a_signal_saves_every_point_and_resumes(tmp_path, monke
             assert [r["env_steps"] for r in map(json.loads, (d / "metrics.jsonl").read_text().splitlines())] == [CHUNK, 2 * CHUNK, 3 * CHUNK]
             evals = [r["env_steps"] for r in map(json.loads, (d / "eval.jsonl").read_text().splitlines())]
             assert evals == [2 * CHUNK] + ([3 * CHUNK] if sig == signal.SIGINT else []), (sig, evals)
-        assert signal.getsignal(sig) is signal.default_int_handler or signal.getsignal(sig) == signal.SIG_DFL
+        assert signal.getsignal(sig) == before  # the sweep's handler put back
     monkeypatch.setattr(sweep_mod, "MetricsWriter", sweep_mod.MetricsWriter.__mro__[1])
     _, summary, _ = resume_sweep(tmp_path / "SIGTERM", {}, verbose=False)  # on from chunk 3 to the budget's 5
     assert [(s["env_steps"], "interrupted" in s) for s in summary] == [(5 * CHUNK, False)] * 2
