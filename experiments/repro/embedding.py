@@ -5,7 +5,7 @@
 
 RUN: run folders or exported skill points (`fig4.py`'s DIR/skills/<name>/points/<i>). For a Gaussian
 embedding, each task's mean and log std per dimension, marking a log std held at its bound
-(``embeddings.LOG_STD_MIN`` / ``LOG_STD_MAX``, "min" / "max"), and each dimension's share of
+(``embeddings.LOG_STD_MIN`` / the run's ``embedding_log_std_max``, "min" / "max"), and each dimension's share of
 KL(p(z|t0) ‖ p(z|t1)) between the first two tasks (the diagonal Gaussians' KL is a sum over the
 dimensions, so one dimension carrying it shows); for a Bernoulli one, each bit's probability
 sigmoid(logit). The training log's ``embedding/kl`` and ``embedding/entropy`` are the totals; this shows
@@ -85,11 +85,11 @@ def main(argv=None) -> int:
         if getattr(model, "kind", "") == "transfer":
             raise SystemExit(f"{run} is a transfer run; embedding.py reads a pretraining run's p(z|t)")
         names = list(model.env.task_names)
-        upper = float(getattr(model.config, "embedding_log_std_max", LOG_STD_MAX))
+        upper = float(model.config.embedding_log_std_max)
         report[run] = d = describe(model.nets.embed(model.params.embedding, jnp.arange(len(names))), names, upper)
         lines += rows(run, d)
         uppers.add(upper)
-    bounds = ", ".join(f"{u:g}" for u in sorted(uppers)) or f"{LOG_STD_MAX:g}"
+    bounds = ", ".join(f"{u:g}" for u in sorted(uppers))
     print(f"| run | task | dim | mean (Bernoulli: p) | log std (bounds {LOG_STD_MIN:g}, {bounds}) | "
           "KL(t0 ‖ t1) of the dim |")
     print("| --- | --- | --- | --- | --- | --- |")

@@ -22,6 +22,11 @@ from skill_mjx.learner import Bound
 from skill_mjx.losses import Networks
 
 
+def _reset_keys(key: jax.Array, n: int) -> jax.Array:
+    """The `n` envs' reset keys that `rollout` draws from its `key` (its first half, split n ways)."""
+    return jax.random.split(jax.random.split(key)[0], n)
+
+
 def rollout(env, policy: Callable, key: jax.Array, tasks: jax.Array, episode_length: int, reset_keys=None):
     """Run one episode per entry of `tasks` (vmapped, no auto-reset).
 
@@ -30,10 +35,8 @@ def rollout(env, policy: Callable, key: jax.Array, tasks: jax.Array, episode_len
     reset_keys: the envs' reset keys [n] (default: `key`'s first half split n ways; `make_evaluator`'s groups
     pass their share of the whole batch's, so that grouping leaves each env's episode as it was).
     """
-    k_reset, k_pol = jax.random.split(key)
-    if reset_keys is None:
-        reset_keys = jax.random.split(k_reset, tasks.shape[0])
-    state = jax.vmap(env.reset)(reset_keys, tasks)
+    k_pol = jax.random.split(key)[1]
+    state = jax.vmap(env.reset)(_reset_keys(key, tasks.shape[0]) if reset_keys is None else reset_keys, tasks)
 
     def body(s, k):
         a = policy(s.obs, k)
@@ -78,7 +81,7 @@ def make_evaluator(nets: Networks, env, episode_length: int, episodes: int = 4, 
         if G == 1:
             ret, succ, traj = rollout(env, policy_of(z), k_roll, tasks, episode_length)
         else:  # the same episodes, G groups of T*n/G envs one after another
-            reset_keys = jax.random.split(jax.random.split(k_roll)[0], T * n)  # those `rollout` makes of k_roll
+            reset_keys = _reset_keys(k_roll, T * n)  # the one batch's
             group_keys = jax.random.split(k_roll, G)  # each group's own action noise (sampled actions only)
             split = lambda x: x.reshape((G, -1) + x.shape[1:])  # noqa: E731
             ret, succ, traj = jax.tree.map(
