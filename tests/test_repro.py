@@ -448,3 +448,24 @@ def test_embedding_table_per_dimension_kl_and_std_bounds():
     assert capped["tasks"]["a"]["at_bound"] == ["max", "", "min"] and capped["log_std_max"] == 0.0
     b = embedding.describe(RelaxedBernoulli(jnp.array([[0.0, np.log(3.0)]])), ["a"])
     assert b["tasks"]["a"]["p"] == pytest.approx([0.5, 0.75])
+
+
+def test_zread_action_and_end_spreads_by_hand():
+    """zread.action_spread on means built so each number is known: 2 states, 4 z samples (tasks 0, 0, 1, 1),
+    1 action dim; and end_spread on 2 z × 2 episodes."""
+    import zread
+
+    # task 0's samples move the mean by ±1 around 2 (std 1), task 1's by ±3 around −2 (std 3); σ = e^0 = 1
+    mean = np.array([[[1.0], [3.0], [-5.0], [1.0]], [[1.0], [3.0], [-5.0], [1.0]]])
+    log_std = np.zeros_like(mean)
+    s0 = zread.action_spread(mean, log_std, np.array([0, 0, 1, 1]), 0)
+    assert s0["within"] == pytest.approx(1.0) and s0["noise"] == pytest.approx(1.0)
+    assert s0["across"] == {1: pytest.approx(4.0)} and s0["across_over_noise"][1] == pytest.approx(4.0)
+    s1 = zread.action_spread(mean, np.full_like(mean, np.log(2.0)), np.array([0, 0, 1, 1]), 1)
+    assert s1["within"] == pytest.approx(3.0) and s1["within_over_noise"] == pytest.approx(1.5)
+    assert s1["across_over_noise"][0] == pytest.approx(2.0)
+    with pytest.raises(ValueError, match="no z sample of task 2"):
+        zread.action_spread(mean, log_std, np.array([0, 0, 1, 1]), 2)
+    # z 0 ends at 0 ± 1, z 1 at 4 ± 1 (one dim): per-z means 0 and 4 (std 2), within-z std 1
+    end = np.array([[[-1.0], [1.0]], [[3.0], [5.0]]])
+    assert zread.end_spread(end) == (pytest.approx(2.0), pytest.approx(1.0))
