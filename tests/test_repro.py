@@ -469,3 +469,24 @@ def test_zread_action_and_end_spreads_by_hand():
     # z 0 ends at 0 ± 1, z 1 at 4 ± 1 (one dim): per-z means 0 and 4 (std 2), within-z std 1
     end = np.array([[[-1.0], [1.0]], [[3.0], [5.0]]])
     assert zread.end_spread(end) == (pytest.approx(2.0), pytest.approx(1.0))
+
+
+def test_per_task_table_prints_rows_header_and_writes_json(tmp_path, capsys):
+    """report.per_task_table: a row per run and task (the point's settings read from point.json), the header
+    with a separator of as many cells, and the JSON of every run's numbers."""
+    import json
+
+    import report
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir(), b.mkdir()
+    (a / "point.json").write_text(json.dumps({"seed": 3}))
+    out = tmp_path / "r.json"
+    assert report.per_task_table([a, b], lambda run: {"t0": {"x": len(run.name)}, "t1": {"x": 7}},
+                                 lambda run, point, task, s: f"| {run.name} | {point} | {task} | {s['x']} |",
+                                 "| run | point | task | x |", str(out)) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[4:6] == ["| run | point | task | x |", "| --- | --- | --- | --- |"]
+    assert lines[6:] == ["| a | {'seed': 3} | t0 | 1 |", "| a | {'seed': 3} | t1 | 7 |", "| b | {} | t0 | 1 |",
+                         "| b | {} | t1 | 7 |"]
+    assert json.loads(out.read_text()) == {str(a): {"t0": {"x": 1}, "t1": {"x": 7}}, str(b): {"t0": {"x": 1}, "t1": {"x": 7}}}

@@ -17,7 +17,6 @@ grasp term's test, `Family.grasped`, whatever the run's grasp_bonus). The arm fa
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -27,7 +26,7 @@ import numpy as np
 
 from skill_mjx import load
 from skill_mjx.envs.arm_tasks import BLOCK, GOAL, GRIP
-from skill_mjx.metrics import write_json
+from report import per_task_table  # experiments/repro, the script's folder
 
 NEARER_M = 0.05
 
@@ -69,22 +68,15 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.samples < 1 or args.episodes < 1:
         p.error("--samples and --episodes must be ≥ 1")
-    rows, report = [], {}
-    for run in map(Path, args.runs):
-        report[str(run)] = res = run_stats(run, args.samples, args.episodes, args.seed)
-        point = json.loads((run / "point.json").read_text()) if (run / "point.json").exists() else {}
-        for task, s in res.items():
-            rows.append(f"| {run} | {point} | {task} | {s['start_m']:.3f} | {s['end_m']:.3f} | {s['min_m']:.3f} | "
-                        f"{s['hand_block_end_m']:.3f} | {s['nearer_share']:.2f} | {s['success_end']:.2f} / "
-                        f"{s['success_ever']:.2f} | {s['return']:.1f} | {s['grasp_steps']:.1f} |")
-        print(rows[-1], flush=True)
-        if args.json:  # after every run, so a run cut short keeps the points it finished
-            write_json(args.json, report)
-    print("| run | point | task | start (m) | end (m) | min (m) | hand-block end (m) | ≥ 5 cm nearer | success end / ever | return | "
-          "grasp steps |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    print("\n".join(rows))
-    return 0
+    return per_task_table(args.runs, lambda run: run_stats(run, args.samples, args.episodes, args.seed), _row,
+                          "| run | point | task | start (m) | end (m) | min (m) | hand-block end (m) | ≥ 5 cm nearer | "
+                          "success end / ever | return | grasp steps |", args.json)
+
+
+def _row(run, point, task, s) -> str:
+    return (f"| {run} | {point} | {task} | {s['start_m']:.3f} | {s['end_m']:.3f} | {s['min_m']:.3f} | "
+            f"{s['hand_block_end_m']:.3f} | {s['nearer_share']:.2f} | {s['success_end']:.2f} / "
+            f"{s['success_ever']:.2f} | {s['return']:.1f} | {s['grasp_steps']:.1f} |")
 
 
 if __name__ == "__main__":

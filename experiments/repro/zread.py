@@ -28,7 +28,6 @@ episodes visit, π's pre-tanh mean action under each of the task's z samples and
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -38,7 +37,7 @@ import numpy as np
 
 from skill_mjx import load
 from skill_mjx.envs.arm_tasks import GRIP
-from skill_mjx.metrics import write_json
+from report import per_task_table  # experiments/repro, the script's folder
 
 
 def _rms(x) -> float:
@@ -109,24 +108,16 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.samples < 2 or args.episodes < 2 or args.stride < 1:
         p.error("--samples and --episodes must be ≥ 2 (spreads over them), --stride ≥ 1")
-    rows, report = [], {}
-    for run in map(Path, args.runs):
-        report[str(run)] = res = run_stats(run, args.samples, args.episodes, args.stride, args.seed)
-        point = json.loads((run / "point.json").read_text()) if (run / "point.json").exists() else {}
-        for task, s in res.items():
-            across = ", ".join(f"{k} {v:.2f}" for k, v in s["across_over_noise"].items())
-            hand = (f"{s['hand_between_m']:.3f} / {s['hand_within_m']:.3f}" if "hand_between_m" in s else "—")
-            rows.append(f"| {run} | {point} | {task} | {s['within']:.3f} | {s['noise']:.3f} | "
-                        f"{s['within_over_noise']:.2f} | {across} | {s['end_between']:.3f} / {s['end_within']:.3f} ({s['end_null']:.3f}) | "
-                        f"{hand} |")
-            print(rows[-1], flush=True)
-        if args.json:  # after every run, so a run cut short keeps the points it finished
-            write_json(args.json, report)
-    print("| run | point | task | within (z ~ p(z|t)) | noise σ | within / σ | across / σ | end spread between / "
-          "within z (null) | hand end between / within z (m) |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    print("\n".join(rows))
-    return 0
+    return per_task_table(args.runs, lambda run: run_stats(run, args.samples, args.episodes, args.stride, args.seed),
+                          _row, "| run | point | task | within (z ~ p(z|t)) | noise σ | within / σ | across / σ | "
+                          "end spread between / within z (null) | hand end between / within z (m) |", args.json)
+
+
+def _row(run, point, task, s) -> str:
+    across = ", ".join(f"{k} {v:.2f}" for k, v in s["across_over_noise"].items())
+    hand = f"{s['hand_between_m']:.3f} / {s['hand_within_m']:.3f}" if "hand_between_m" in s else "—"
+    return (f"| {run} | {point} | {task} | {s['within']:.3f} | {s['noise']:.3f} | {s['within_over_noise']:.2f} | "
+            f"{across} | {s['end_between']:.3f} / {s['end_within']:.3f} ({s['end_null']:.3f}) | {hand} |")
 
 
 if __name__ == "__main__":
