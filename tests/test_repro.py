@@ -466,9 +466,13 @@ def test_zread_action_and_end_spreads_by_hand():
     assert s1["across_over_noise"][0] == pytest.approx(2.0)
     with pytest.raises(ValueError, match="no z sample of task 2"):
         zread.action_spread(mean, log_std, np.array([0, 0, 1, 1]), 2)
-    # z 0 ends at 0 ± 1, z 1 at 4 ± 1 (one dim): per-z means 0 and 4 (std 2), within-z std 1
+    # z 0 ends at 0 ± 1, z 1 at 4 ± 1 (one dim): per-z means 0 and 4 (unbiased std √8), within-z variance 2
     end = np.array([[[-1.0], [1.0]], [[3.0], [5.0]]])
-    assert zread.end_spread(end) == (pytest.approx(2.0), pytest.approx(1.0))
+    assert zread.end_spread(end) == (pytest.approx(np.sqrt(8.0)), pytest.approx(np.sqrt(2.0)))
+    # no effect of z: many z draws of the same spread, between² → within² / E
+    rng = np.random.default_rng(0)
+    between, within = zread.end_spread(rng.normal(size=(4000, 4, 3)))
+    assert between == pytest.approx(within / 2.0, rel=0.03) and within == pytest.approx(1.0, rel=0.02)
 
 
 def test_per_task_table_prints_rows_header_and_writes_json(tmp_path, capsys):

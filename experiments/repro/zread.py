@@ -60,9 +60,10 @@ def action_spread(mean: np.ndarray, log_std: np.ndarray, groups: np.ndarray, own
 
 def end_spread(end: np.ndarray) -> tuple[float, float]:
     """Last states [S z samples, E episodes, D] -> (between, within): the rms over dims of the standard
-    deviation over z of the per-z mean, and of the standard deviation over one z's episodes (pooled)."""
-    between = _rms(np.std(end.mean(1), axis=0))
-    within = _rms(np.sqrt(np.mean(np.var(end, axis=1), axis=0)))
+    deviation over z of the per-z mean, and of the standard deviation over one z's episodes (pooled). Both
+    unbiased (ddof 1), so with z of no effect between² ≈ within² / E."""
+    between = _rms(np.std(end.mean(1), axis=0, ddof=1))
+    within = _rms(np.sqrt(np.mean(np.var(end, axis=1, ddof=1), axis=0)))
     return between, within
 
 
