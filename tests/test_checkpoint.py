@@ -102,8 +102,11 @@ def test_lean_copy_keeps_the_learner_and_takes_the_rest_from_fill(world, run, tm
     assert int(state.replay.count) == 0 < int(world["ts2"].replay.count)
     with pytest.raises(CheckpointError, match=r"checkpoint 120 of .* is a lean copy without replay, env_state, actor"):
         ck.restore(lean_dir, world["target"], world["cfg"])
-    with pytest.raises(CheckpointError, match="is a lean copy already"):
-        ck.save_lean_copy(lean_dir, tmp_path / "again")
+    # a lean copy's lean copy (repacking a carried folder, carry.py) is the same copy, restoring the same state
+    ck.save_lean_copy(lean_dir, tmp_path / "again")
+    again, meta2 = ck.restore(tmp_path / "again", world["target"], world["cfg"], fill=lambda: fresh)
+    assert meta2["step"] == 120 and meta2["lean"] == list(ck.LEAN_DROPPED) and meta2["checksum"] == meta["checksum"]
+    assert_same(again, state)
     # the first chunk after it learns only once the replay has refilled (learning_starts); the next throughout
     s1, m1 = world["learner"].step(state)
     s2, m2 = world["learner"].step(s1)

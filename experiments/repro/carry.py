@@ -11,7 +11,8 @@ records the split it made, ``array_mib``). `pack` copies SRC without them: every
 checkpoints and the XLA compile cache (``xla-cache``), skills exports whole (networks only), and for every run folder in it one lean copy
 of its newest checkpoint (`skill_mjx.checkpoint.save_lean_copy`: networks, target, optimiser, observation
 statistics, hyper-parameters, RNG key and counters). For the points of a
-sweep (``points/<i>``) it is the newest step all of them hold, as `sweep.resume_sweep` needs. The copy
+sweep (``points/<i>``) it is the newest step all of them hold, as `sweep.resume_sweep` needs (SRC may be an
+unpacked carry: its lean copies are copied as they are, so a carry can be repacked, e.g. without some folders). The copy
 is one gzip tarball split into OUT/<name>.tgz.<k> parts of at most ``--part-mib`` MiB, and OUT/<name>.json
 (written last) lists them with their sizes and sha256s.
 

@@ -244,11 +244,13 @@ def save_lean_copy(run_dir: str | os.PathLike, dest_dir: str | os.PathLike, step
     """Write checkpoint `step` of `run_dir` (default: the newest valid one) into ``dest_dir``'s checkpoints
     as a lean copy: the same step, config and extra, every leaf but those of `LEAN_DROPPED`, whose
     paths, shapes and dtypes the metadata keeps (marked ``dropped``). Atomic as `save`; a destination
-    step that exists is replaced. The source is fully checked first (a corrupt one is not copied).
+    step that exists is replaced. The source is fully checked first (a corrupt one is not copied); a lean
+    copy's lean copy is the same copy.
     Returns the committed folder."""
     src_step, meta, leaves = _newest_valid(run_dir, None, None, step)
-    if meta.get("lean"):
-        raise CheckpointError(f"checkpoint {src_step} of {run_dir} is a lean copy already")
+    if meta.get("lean"):  # a lean copy's lean copy is itself (repacking a carried folder), checked above
+        arrays = {f"leaf{i}": x for i, x in enumerate(leaves) if x is not None and x.size}
+        return _write_committed(checkpoint_dir(dest_dir), src_step, meta, arrays)
     keep = [not _dropped(leaf["path"]) for leaf in meta["leaves"]]
     if all(keep):
         raise CheckpointError(f"checkpoint {src_step} of {run_dir} holds none of {', '.join(LEAN_DROPPED)} (not a run's train state)")
