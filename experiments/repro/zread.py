@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from skill_mjx import load
+from skill_mjx.envs.arm import ArmEnv
 from skill_mjx.envs.arm_tasks import GRIP
 from report import per_task_table  # experiments/repro, the script's folder
 
@@ -70,7 +71,7 @@ def end_spread(end: np.ndarray) -> tuple[float, float]:
 def run_stats(run: Path, samples: int, episodes: int, stride: int, seed: int) -> dict:
     model = load(run)
     names = model.env.task_names
-    arm = hasattr(model.env, "family")
+    arm = isinstance(model.env, ArmEnv)
     T = len(names)
     keys = [jax.random.split(jax.random.PRNGKey(seed + t)) for t in range(T)]
     zs = [model.embed(jnp.full((samples,), t)).sample(keys[t][0]) for t in range(T)]  # [S, d] a task
