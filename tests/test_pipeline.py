@@ -226,6 +226,24 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, args, message):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("path", sorted((ROOT / "experiments").glob("*.yaml")), ids=lambda p: p.name)
+def test_every_experiment_file_loads_and_validates(path):
+    """Each committed experiment file is what its command would read: a sweep (a grid) through load_sweep,
+    every point checked; a run's file through config.load; then the checks a run makes before it starts,
+    and its task (or family) is one the registry knows."""
+    from skill_mjx import envs
+    from skill_mjx.config import load, validate
+    from skill_mjx.sweep import load_sweep
+
+    if "grid" in yaml.safe_load(path.read_text()):
+        cfg, points = load_sweep(path)
+        assert points
+    else:
+        cfg = load(path)
+    validate(cfg)
+    assert envs.resolve(cfg.task, "transfer" if path.name.startswith("transfer-") else "pretrain")
+
+
 def test_sweep_grid_override_replaces_and_adds_axes(tmp_path):
     from skill_mjx.config import ConfigError
     from skill_mjx.sweep import load_sweep
