@@ -229,19 +229,18 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, args, message):
 @pytest.mark.parametrize("path", sorted((ROOT / "experiments").glob("*.yaml")), ids=lambda p: p.name)
 def test_every_experiment_file_loads_and_validates(path):
     """Each committed experiment file is what its command would read: a sweep (a grid) through load_sweep,
-    every point checked; a run's file through config.load; then the checks a run makes before it starts,
-    and its task (or family) is one the registry knows."""
+    every point checked; a run's file through config.load (a Config validates itself as it is made); and
+    its task (or family) resolves to a task the registry holds."""
     from skill_mjx import envs
-    from skill_mjx.config import load, validate
+    from skill_mjx.config import load, read_file
     from skill_mjx.sweep import load_sweep
 
-    if "grid" in yaml.safe_load(path.read_text()):
+    if "grid" in read_file(path):
         cfg, points = load_sweep(path)
         assert points
     else:
         cfg = load(path)
-    validate(cfg)
-    assert envs.resolve(cfg.task, "transfer" if path.name.startswith("transfer-") else "pretrain")
+    assert envs.resolve(cfg.task, "transfer" if path.name.startswith("transfer-") else "pretrain") in envs.names()
 
 
 def test_sweep_grid_override_replaces_and_adds_axes(tmp_path):
