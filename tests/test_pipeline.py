@@ -174,6 +174,23 @@ def test_transfer_controller_choose_z(transferred):
     np.testing.assert_array_equal(blocks, np.broadcast_to(blocks[:, :, :1], blocks.shape))
 
 
+def test_transfer_tunes_the_controllers_alpha3(tmp_path, pretrained):
+    """lr_alpha3 > 0 reaches the transfer's learner: the controller's α3 is moved by SAC's rule
+    (learner.alpha3_step, checked by hand in test_learner) toward target_entropy nats a dimension of
+    z, the controller's action; a target far above its entropy raises α3 at every update. (docs/results.md
+    §4y: at the transfer files' fixed α3 the controllers' entropy collapses.)"""
+    from skill_mjx.metrics import read_jsonl
+
+    cfg = tiny_config(total_env_steps=3000, z_period=10, history=0, alpha3=0.01, lr_alpha3=0.001, target_entropy=10.0,
+                      run_dir=str(tmp_path), run_name="tuned")
+    run_transfer(cfg, FAMILY, "ours", str(pretrained), verbose=False)
+    rows = read_jsonl(tmp_path / "tuned" / "metrics.jsonl")
+    used = [r["learner/alpha3"] for r in rows]  # the α3 the chunk's last update used
+    assert len(used) == 3 and 0.01 < used[0] < used[1] < used[2], used
+    k = yaml.safe_load((pretrained / "config.yaml").read_text())["latent_dim"]  # z's size: the controller's action
+    assert all(r["entropy/policy"] < 10.0 * k for r in rows)  # below the target H̄ = 10 k nats: α3 must rise
+
+
 def test_transfer_cli_scratch_and_method_checks(tmp_path, pretrained):
     """The CLI's transfer path (scratch: no checkpoint) and its method checks; `ours` through
     run_transfer is test_transfer_keeps_frozen_policy_bit_identical, the same code below the CLI."""
