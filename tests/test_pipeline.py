@@ -176,9 +176,9 @@ def test_transfer_controller_choose_z(transferred):
 
 def test_transfer_tunes_the_controllers_alpha3(tmp_path, pretrained):
     """lr_alpha3 > 0 reaches the transfer's learner: the controller's α3 is moved by SAC's rule
-    (learner.alpha3_step, checked by hand in test_learner) toward target_entropy nats a dimension of
-    z, the controller's action; a target far above its entropy raises α3 at every update. (docs/results.md
-    §4y: at the transfer files' fixed α3 the controllers' entropy collapses.)"""
+    (learner.alpha3_step, checked by hand in test_learner; its target is target_entropy times the
+    action's size, here z's), so a target far above the controller's entropy raises α3 chunk after
+    chunk. (docs/results.md §4y: at the transfer files' fixed α3 the controllers' entropy collapses.)"""
     from skill_mjx.metrics import read_jsonl
 
     cfg = tiny_config(total_env_steps=3000, z_period=10, history=0, alpha3=0.01, lr_alpha3=0.001, target_entropy=10.0,
