@@ -186,9 +186,9 @@ def test_transfer_tunes_the_controllers_alpha3(tmp_path, pretrained):
     run_transfer(cfg, FAMILY, "ours", str(pretrained), verbose=False)
     rows = read_jsonl(tmp_path / "tuned" / "metrics.jsonl")
     used = [r["learner/alpha3"] for r in rows]  # the α3 the chunk's last update used
+    # H̄ = 10 nats a dimension of z lies above any squashed Gaussian's entropy on [-1, 1] (log 2 a dimension), so
+    # every update raises α3; a transfer that dropped lr_alpha3 would log no learner/alpha3 at all
     assert len(used) == 3 and 0.01 < used[0] < used[1] < used[2], used
-    k = yaml.safe_load((pretrained / "config.yaml").read_text())["latent_dim"]  # z's size: the controller's action
-    assert all(r["entropy/policy"] < 10.0 * k for r in rows)  # below the target H̄ = 10 k nats: α3 must rise
 
 
 def test_transfer_cli_scratch_and_method_checks(tmp_path, pretrained):
