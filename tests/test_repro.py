@@ -226,8 +226,8 @@ def _stub_exports(fig4, monkeypatch):
 def test_fig4_extend_resumes_a_time_limited_pretraining_and_adds_its_wall_time(tmp_path, monkeypatch):
     """fig4.py --extend: a pretrain-ours that time_limit_s stopped goes on through resume_sweep (with
     this call's budget settings only), its wall time added to the earlier calls'; without the time
-    limit, or without --extend, the stage is kept; once taskid has pretrained, --extend is refused.
-    The sweeps and exports are stand-ins here (the resume itself: tests/test_pipeline.py)."""
+    limit, or without --extend, the stage is kept. The sweeps and exports are stand-ins here (the resume
+    itself: tests/test_pipeline.py)."""
     import json
 
     import fig4
@@ -263,11 +263,70 @@ def test_fig4_extend_resumes_a_time_limited_pretraining_and_adds_its_wall_time(t
     fig4.main(argv + ["--extend"])  # reaches its budget: no longer time-limited
     fig4.main(argv + ["--extend"])  # nothing left to extend: kept
     assert [c[0] for c in calls] == ["new", "resume", "resume"]
-    res["pretrain"]["pointmass-pre-taskid"] = res["pretrain"]["pointmass-pre"]
-    res["pretrain"]["pointmass-pre"][0]["time_limited"] = True
-    results.write_text(json.dumps(res))
-    with pytest.raises(SystemExit):
-        fig4.main(argv + ["--extend"])
+
+
+def test_fig4_extend_takes_taskid_on_to_ours_env_steps_and_drops_stale_transfers(tmp_path, monkeypatch, capsys):
+    """Once taskid has pretrained, --extend goes on with ours/noinference and drops the transfers read from
+    their earlier export (taskid's and scratch's kept); while taskid is behind, its transfer is skipped;
+    --extend with --stages pretrain-taskid then resumes taskid with total_env_steps = the env steps ours
+    reached, drops taskid's transfer, and its transfer runs again (stand-in sweeps, exports, transfers)."""
+    import json
+
+    import fig4
+
+    calls, steps = [], {"pointmass-pre": 100}
+
+    def fake_sweep(kind):
+        def run(path_or_dir, *a, **k):
+            name = k["overrides"]["run_name"] if kind == "new" else Path(path_or_dir).name
+            changes = k["overrides"] if kind == "new" else a[0]
+            calls.append((kind, name, dict(changes)))
+            d = tmp_path / "out" / "runs" / name
+            (d / "points" / "0").mkdir(parents=True, exist_ok=True)
+            if name == "pointmass-pre":  # the time limit stops it: 100 env steps a call
+                steps[name] += 100 * (kind == "resume")
+                return d, [{"point": {"alpha2": a2, "alpha3": 0.05, "seed": 0}, "env_steps": steps[name],
+                            "time_limited": True} for a2 in (0.01, 0.0)], None
+            return d, [{"point": {"alpha3": 0.05, "seed": 0}, "env_steps": int(changes["total_env_steps"])}], None
+        return run
+
+    def fake_transfer(cfg, fam, method, ckpts, seeds, verbose):
+        calls.append(("transfer", method, None))
+        d = Path(cfg.run_dir) / cfg.run_name
+        (d / "points" / "0").mkdir(parents=True, exist_ok=True)
+        (d / "points" / "0" / "eval.jsonl").write_text('{"env_steps": 10, "success": [0.5]}\n')
+        return d, [{"point": {"seed": 0, "ckpt": str(ckpts[0]) if ckpts else None}}], None
+
+    _stub_exports(fig4, monkeypatch)
+    monkeypatch.setattr(fig4, "run_sweep", fake_sweep("new"))
+    monkeypatch.setattr(fig4, "resume_sweep", fake_sweep("resume"))
+    monkeypatch.setattr(fig4, "run_transfer_sweep", fake_transfer)
+    results = tmp_path / "out" / "fig4-results.json"
+    base = ["--family", "pointmass", "--out", str(tmp_path / "out"), "--seeds", "0", "--cache", "",
+            "--pre-set", "time_limit_s=5", "total_env_steps=1000", "--stages"]
+
+    def edit(**transfer):
+        res = json.loads(results.read_text())
+        res["transfer"] = {m: [{"seed": 0, "ckpt": None, "evals": [[10, 1.0]]}] for m in transfer}
+        results.write_text(json.dumps(res))
+
+    fig4.main(base + ["pretrain"])  # ours stopped at 100 env steps, taskid then pretrained for them
+    assert [c[:2] for c in calls] == [("new", "pointmass-pre"), ("new", "pointmass-pre-taskid")]
+    edit(ours=1, taskid=1, scratch=1)
+    fig4.main(base + ["pretrain-ours", "--extend"])
+    assert calls[2][:2] == ("resume", "pointmass-pre") and len(calls) == 3  # taskid not in --stages: kept
+    assert set(json.loads(results.read_text())["transfer"]) == {"taskid", "scratch"}
+    assert "extended, so the transfers from its earlier export are dropped: ours" in capsys.readouterr().out
+    edit(scratch=1)
+    fig4.main(base + ["transfer", "--methods", "taskid"])
+    assert len(calls) == 3 and "skipped, pointmass-pre-taskid has fewer env steps" in capsys.readouterr().out
+    edit(taskid=1, scratch=1)
+    fig4.main(base + ["pretrain-taskid", "--extend"])
+    assert calls[3] == ("resume", "pointmass-pre-taskid", {"time_limit_s": "5", "total_env_steps": 200})
+    res = json.loads(results.read_text())
+    assert res["pretrain"]["pointmass-pre-taskid"][0]["env_steps"] == 200 and set(res["transfer"]) == {"scratch"}
+    fig4.main(base + ["transfer", "--methods", "taskid"])
+    assert calls[4][:2] == ("transfer", "taskid") and set(json.loads(results.read_text())["transfer"]) == {"scratch", "taskid"}
 
 
 def test_fig4_a_later_call_may_change_only_the_budget_settings(tmp_path, monkeypatch, capsys):

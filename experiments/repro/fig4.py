@@ -28,7 +28,9 @@ points' checkpoints (`skill_mjx.sweep.resume_sweep`, the run folder must still b
 ``time_limit_s``, up to ``total_env_steps``, and is exported again (a pretraining that SIGINT/SIGTERM stopped, e.g.
 ``fig4_gpu.sh``'s ``STOP_S``, is saved where it stopped and extended the same way; the call then ends there; a
 taskid or transfer stage that a signal stops is not kept and runs again on the next call); taskid then pretrains for the env
-steps it reached, so ``--extend`` is refused once taskid has pretrained. Compiled programs go to a persistent XLA cache (``--cache``, default ``<runs>/xla-cache``):
+steps it reached. Once taskid has pretrained, ``--extend`` takes it on after ours, from its checkpoints, to the env steps
+ours and noinference now have (with ``--stages pretrain-taskid``; until then taskid's transfer is skipped, so every method's
+skills have one budget), and an extended stage drops the transfers read from its earlier export (they run again). Compiled programs go to a persistent XLA cache (``--cache``, default ``<runs>/xla-cache``):
 the ours and noinference transfer sweeps are the same program and compile once.
 Writes ``<out>/fig4-results.json`` (per method and seed: the transfer evaluation curve; per
 pretraining point: its final evaluation per task; wall time per stage) and copies each point's
@@ -117,7 +119,8 @@ def main(argv=None) -> None:
                    help="pretrain (= pretrain-ours,pretrain-taskid), transfer; finished stages are kept")
     p.add_argument("--methods", default=",".join(METHODS), help="transfer methods to run")
     p.add_argument("--extend", action="store_true",
-                   help="go on with a time-limited ours/noinference pretraining from its checkpoints (with --stages pretrain-ours)")
+                   help="go on with a time-limited ours/noinference pretraining from its checkpoints (with --stages pretrain-ours), "
+                        "and with a taskid pretraining behind it, to its env steps (with --stages pretrain-taskid)")
     p.add_argument("--cache", default=None,
                    help="persistent XLA compilation cache (default: $JAX_COMPILATION_CACHE_DIR, else <runs>/xla-cache; '' = off)")
     args = p.parse_args(argv)
@@ -178,14 +181,20 @@ def main(argv=None) -> None:
 
     # 1. pretraining: ours + noinference (x the α3 values) in one program (α2, α3 are traced), taskid in another
     pre = {}
-    for stage, name, grid, settings in (("pretrain-ours", f"{fam}-pre", {"alpha2": [alpha2, 0.0], "alpha3": alpha3s, "seed": seeds}, {}),
-                                        ("pretrain-taskid", f"{fam}-pre-taskid", {"alpha3": alpha3s[:1], "seed": seeds},
+    ours_pre, taskid_pre = f"{fam}-pre", f"{fam}-pre-taskid"
+    readers = {ours_pre: ("ours", "noinference"), taskid_pre: ("taskid",)}  # the transfers that read each export
+
+    def taskid_behind() -> bool:
+        """taskid pretrained for fewer env steps than ours and noinference have now (ours extended since)."""
+        done = results["pretrain"]
+        return (taskid_pre in done and ours_pre in done
+                and done[taskid_pre][0]["env_steps"] < done[ours_pre][0]["env_steps"])
+
+    for stage, name, grid, settings in (("pretrain-ours", ours_pre, {"alpha2": [alpha2, 0.0], "alpha3": alpha3s, "seed": seeds}, {}),
+                                        ("pretrain-taskid", taskid_pre, {"alpha3": alpha3s[:1], "seed": seeds},
                                          {"embedding": "taskid", "alpha2": alpha2})):
-        extend = (args.extend and stage == "pretrain-ours" and stage in stages and finished(name) is not None
-                  and stopped_early(results["pretrain"][name]))
-        if extend and f"{fam}-pre-taskid" in results["pretrain"]:
-            p.error(f"--extend: taskid has pretrained already, for the env steps {name} reached; extending {name} "
-                    "now would give the methods different budgets (start another --out)")
+        extend = (args.extend and stage in stages and finished(name) is not None
+                  and (stopped_early(results["pretrain"][name]) if stage == "pretrain-ours" else taskid_behind()))
         if not extend and (kept := finished(name)):
             pre[name] = kept
             print(f"{name}: kept from {kept}", flush=True)
@@ -197,6 +206,8 @@ def main(argv=None) -> None:
         if extend:  # the budget settings of this call; the sweep's own settings are kept
             before = results["wall_s"][name]
             changes = {k: v for k, v in pre_over.items() if k in RESUME_MAY_CHANGE}
+            if stage == "pretrain-taskid":  # on to the env steps ours and noinference reached
+                changes["total_env_steps"] = results["pretrain"][ours_pre][0]["env_steps"]
             run_dir, summary, _ = resume_sweep(runs / results["run_dirs"][name], changes, verbose=False)
         else:
             over = {**pre_over, "run_name": name}
@@ -207,9 +218,12 @@ def main(argv=None) -> None:
             run_dir, summary, _ = run_sweep(_sweep_file(runs, name, f"{fam}.yaml", grid, **settings), verbose=False,
                                             run_dir=str(runs), overrides=over)
         if summary[0].get("interrupted") and stage != "pretrain-ours":
-            print(f"{name}: stopped by a signal; not kept (the next call runs it again)", flush=True)
+            again = "goes on with it from its checkpoints (--extend)" if extend else "runs it again"
+            print(f"{name}: stopped by a signal; not kept (the next call {again})", flush=True)
             return
         done = record(name, run_dir, t0, summary, before)
+        if extend and (stale := [m for m in readers[name] if results["transfer"].pop(m, None) is not None]):
+            print(f"{name}: extended, so the transfers from its earlier export are dropped: {', '.join(stale)}", flush=True)
         if extend:  # the new export replaces the one it went on from once it is complete
             shutil.rmtree(skills / f"{name}.new", ignore_errors=True)  # left by an extend that died exporting
             new = export.export_skills(run_dir, skills / f"{name}.new")
@@ -242,6 +256,10 @@ def main(argv=None) -> None:
             continue
         if pre_name is not None and pre_name not in pre:
             print(f"{fam}-transfer-{method}: skipped, its pretraining {pre_name} has not run", flush=True)
+            continue
+        if pre_name == taskid_pre and taskid_behind():
+            print(f"{fam}-transfer-{method}: skipped, {pre_name} has fewer env steps than {ours_pre} "
+                  "(--extend with --stages pretrain-taskid takes it on to them)", flush=True)
             continue
         sweep_dir = pre.get(pre_name)
         t0 = time.perf_counter()
