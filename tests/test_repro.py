@@ -266,8 +266,8 @@ def test_fig4_extend_resumes_a_time_limited_pretraining_and_adds_its_wall_time(t
 
 
 def test_fig4_extend_takes_taskid_on_to_ours_env_steps_and_drops_stale_transfers(tmp_path, monkeypatch, capsys):
-    """Once taskid has pretrained, --extend goes on with ours/noinference and drops the transfers read from
-    their earlier export (taskid's and scratch's kept); while taskid is behind, its transfer is skipped;
+    """Once taskid has pretrained, --extend goes on with ours/noinference and drops the skill methods' transfers
+    made at the earlier budget (scratch's kept); while taskid is behind, its transfer is skipped;
     --extend with --stages pretrain-taskid then resumes taskid with total_env_steps = the env steps ours
     reached, drops taskid's transfer, and its transfer runs again (stand-in sweeps, exports, transfers)."""
     import json
@@ -315,8 +315,8 @@ def test_fig4_extend_takes_taskid_on_to_ours_env_steps_and_drops_stale_transfers
     edit(ours=1, taskid=1, scratch=1)
     fig4.main(base + ["pretrain-ours", "--extend"])
     assert calls[2][:2] == ("resume", "pointmass-pre") and len(calls) == 3  # taskid not in --stages: kept
-    assert set(json.loads(results.read_text())["transfer"]) == {"taskid", "scratch"}
-    assert "extended, so the transfers from its earlier export are dropped: ours" in capsys.readouterr().out
+    assert set(json.loads(results.read_text())["transfer"]) == {"scratch"}
+    assert "extended, so the transfers at the earlier pretraining budget are dropped: ours, taskid" in capsys.readouterr().out
     edit(scratch=1)
     fig4.main(base + ["transfer", "--methods", "taskid"])
     assert len(calls) == 3 and "skipped, pointmass-pre-taskid has fewer env steps" in capsys.readouterr().out

@@ -30,7 +30,8 @@ points' checkpoints (`skill_mjx.sweep.resume_sweep`, the run folder must still b
 taskid or transfer stage that a signal stops is not kept and runs again on the next call); taskid then pretrains for the env
 steps it reached. Once taskid has pretrained, ``--extend`` takes it on after ours, from its checkpoints, to the env steps
 ours and noinference now have (with ``--stages pretrain-taskid``; until then taskid's transfer is skipped, so every method's
-skills have one budget), and an extended stage drops the transfers read from its earlier export (they run again). Compiled programs go to a persistent XLA cache (``--cache``, default ``<runs>/xla-cache``):
+skills have one budget); an extended stage drops the transfers made at the earlier budget (ours': every skill
+method's; taskid's: its own), and they run again. Compiled programs go to a persistent XLA cache (``--cache``, default ``<runs>/xla-cache``):
 the ours and noinference transfer sweeps are the same program and compile once.
 Writes ``<out>/fig4-results.json`` (per method and seed: the transfer evaluation curve; per
 pretraining point: its final evaluation per task; wall time per stage) and copies each point's
@@ -182,7 +183,8 @@ def main(argv=None) -> None:
     # 1. pretraining: ours + noinference (x the α3 values) in one program (α2, α3 are traced), taskid in another
     pre = {}
     ours_pre, taskid_pre = f"{fam}-pre", f"{fam}-pre-taskid"
-    readers = {ours_pre: ("ours", "noinference"), taskid_pre: ("taskid",)}  # the transfers that read each export
+    # the transfers an extended stage leaves at another pretraining budget than the methods' (taskid's too when ours goes on)
+    readers = {ours_pre: ("ours", "noinference", "taskid"), taskid_pre: ("taskid",)}
 
     def taskid_behind() -> bool:
         """taskid pretrained for fewer env steps than ours and noinference have now (ours extended since)."""
@@ -223,7 +225,8 @@ def main(argv=None) -> None:
             return
         done = record(name, run_dir, t0, summary, before)
         if extend and (stale := [m for m in readers[name] if results["transfer"].pop(m, None) is not None]):
-            print(f"{name}: extended, so the transfers from its earlier export are dropped: {', '.join(stale)}", flush=True)
+            print(f"{name}: extended, so the transfers at the earlier pretraining budget are dropped: {', '.join(stale)}",
+                  flush=True)
         if extend:  # the new export replaces the one it went on from once it is complete
             shutil.rmtree(skills / f"{name}.new", ignore_errors=True)  # left by an extend that died exporting
             new = export.export_skills(run_dir, skills / f"{name}.new")

@@ -27,7 +27,7 @@
 #   EXTEND=1 STOP_S=545 PRE_S=470 bash experiments/repro/fig4_gpu.sh springwall /tmp/f4 pretrain-ours
 # (the first call starts it: --extend has nothing to extend yet). Once taskid has pretrained, name pretrain-taskid
 # too and it goes on after ours, from its checkpoints, to the env steps ours reached (its transfer waits until then;
-# an extended stage's transfers run again), e.g. going on with a carried run:
+# the transfers made at the earlier budget run again), e.g. going on with a carried run:
 #   CARRY_IN=runs/carry/carry-railpush.json EXTEND=1 CARRY=1 STOP_S=530 PRE_S=250 ... railpush /tmp/r4 pretrain-ours,pretrain-taskid
 # At the end DIR's fig4-results.json and a tarball of its small logs are copied to $OUT when it is set.
 # QBIAS=4,7,8 (with $OUT set): then experiments/repro/qbias.py on those pretraining points' exports (the
@@ -39,8 +39,8 @@
 # $OUT/pushstats-FAMILY.json; PUSH_S caps it
 # (default 120 s; it compiles a rollout per point). Each JSON is rewritten after every point, so a cap keeps the
 # points done.
-# CARRY=1 (with $OUT set): at the end (leave a minute between STOP_S and the call's limit: a stage that STOP_S cuts
-# saves its checkpoints first; session 44's call with 40 s lost its carry), experiments/repro/carry.py packs DIR without its replay (lean checkpoints,
+# CARRY=1 (with $OUT set): at the end (leave a minute between STOP_S and the call's limit: the stage that STOP_S cuts
+# has to end first; session 44's call with 40 s lost its carry), experiments/repro/carry.py packs DIR without its replay (lean checkpoints,
 # skills exports, logs; 26.5 MiB in 2 parts for 12 springwall points, session 39) into $OUT/carry-FAMILY.json and its parts, so a later
 # session goes on with it; CARRY_IN=path/to/carry-FAMILY.json: first unpack it into DIR (which must not exist yet), e.g.
 #   CARRY_IN=runs/carry/carry-springwall.json EXTEND=1 CARRY=1 ... bash experiments/repro/fig4_gpu.sh springwall /tmp/f4 pretrain-ours
