@@ -183,8 +183,8 @@ def main(argv=None) -> None:
     # 1. pretraining: ours + noinference (x the α3 values) in one program (α2, α3 are traced), taskid in another
     pre = {}
     ours_pre, taskid_pre = f"{fam}-pre", f"{fam}-pre-taskid"
-    # the transfers an extended stage leaves at another pretraining budget than the methods' (taskid's too when ours goes on)
-    readers = {ours_pre: ("ours", "noinference", "taskid"), taskid_pre: ("taskid",)}
+    # the transfers that extending a stage leaves at an older pretraining budget (taskid's too: ours leaves it behind)
+    stale_after = {ours_pre: ("ours", "noinference", "taskid"), taskid_pre: ("taskid",)}
 
     def taskid_behind() -> bool:
         """taskid pretrained for fewer env steps than ours and noinference have now (ours extended since)."""
@@ -213,8 +213,8 @@ def main(argv=None) -> None:
             run_dir, summary, _ = resume_sweep(runs / results["run_dirs"][name], changes, verbose=False)
         else:
             over = {**pre_over, "run_name": name}
-            first = results["pretrain"].get(f"{fam}-pre")
-            if name != f"{fam}-pre" and first and stopped_early(first):
+            first = results["pretrain"].get(ours_pre)
+            if name != ours_pre and first and stopped_early(first):
                 over["total_env_steps"] = first[0]["env_steps"]  # the budget ours and noinference reached
             _set_aside(runs, name)
             run_dir, summary, _ = run_sweep(_sweep_file(runs, name, f"{fam}.yaml", grid, **settings), verbose=False,
@@ -224,10 +224,12 @@ def main(argv=None) -> None:
             print(f"{name}: stopped by a signal; not kept (the next call {again})", flush=True)
             return
         done = record(name, run_dir, t0, summary, before)
-        if extend and (stale := [m for m in readers[name] if results["transfer"].pop(m, None) is not None]):
-            print(f"{name}: extended, so the transfers at the earlier pretraining budget are dropped: {', '.join(stale)}",
-                  flush=True)
         if extend:  # the new export replaces the one it went on from once it is complete
+            if stale := [m for m in stale_after[name] if m in results["transfer"]]:
+                for m in stale:
+                    del results["transfer"][m]
+                print(f"{name}: extended, so the transfers at the earlier pretraining budget are dropped: "
+                      f"{', '.join(stale)}", flush=True)
             shutil.rmtree(skills / f"{name}.new", ignore_errors=True)  # left by an extend that died exporting
             new = export.export_skills(run_dir, skills / f"{name}.new")
             shutil.rmtree(skills / name)
@@ -247,8 +249,8 @@ def main(argv=None) -> None:
     # 2. transfer: the four methods at one budget, each a vmapped sweep over the seeds
     tcfg = from_dict(tr_over, from_dict(read_file(HERE / f"transfer-{fam}.yaml")))
 
-    points = {"ours": (f"{fam}-pre", {"alpha2": alpha2}), "noinference": (f"{fam}-pre", {"alpha2": 0.0}),
-              "taskid": (f"{fam}-pre-taskid", {}), "scratch": (None, None)}
+    points = {"ours": (ours_pre, {"alpha2": alpha2}), "noinference": (ours_pre, {"alpha2": 0.0}),
+              "taskid": (taskid_pre, {}), "scratch": (None, None)}
     for method in methods if "transfer" in stages else []:
         pre_name, values = points[method]
         idx = None if pre_name is None else points_where(results["pretrain"].get(pre_name, []), alpha3=alpha3s[0], **values)
