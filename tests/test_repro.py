@@ -329,6 +329,63 @@ def test_fig4_extend_takes_taskid_on_to_ours_env_steps_and_drops_stale_transfers
     assert calls[4][:2] == ("transfer", "taskid") and set(json.loads(results.read_text())["transfer"]) == {"scratch", "taskid"}
 
 
+def test_fig4_extend_takes_a_taskid_sweep_that_ended_but_a_signal_kept_from_being_recorded(tmp_path, monkeypatch, capsys):
+    """A signal that lands after taskid's sweep ended (its points.json written) but before fig4.py recorded it:
+    the next --extend takes the sweep as it is, with no resume, and adds its seconds from its files' times;
+    a summary short of the target that a signal stopped is not taken (stand-in sweeps and exports)."""
+    import json
+    import os
+    import time
+
+    import fig4
+
+    calls, steps = [], {"pointmass-pre": 100}
+
+    def fake_sweep(kind):
+        def run(path_or_dir, *a, **k):
+            name = k["overrides"]["run_name"] if kind == "new" else Path(path_or_dir).name
+            changes = k["overrides"] if kind == "new" else a[0]
+            calls.append((kind, name))
+            d = tmp_path / "out" / "runs" / name
+            (d / "points" / "0").mkdir(parents=True, exist_ok=True)
+            if name == "pointmass-pre":
+                steps[name] += 100 * (kind == "resume")
+                return d, [{"point": {"alpha2": a2, "alpha3": 0.05, "seed": 0}, "env_steps": steps[name],
+                            "time_limited": True} for a2 in (0.01, 0.0)], None
+            return d, [{"point": {"alpha3": 0.05, "seed": 0}, "env_steps": int(changes["total_env_steps"])}], None
+        return run
+
+    _stub_exports(fig4, monkeypatch)
+    monkeypatch.setattr(fig4, "run_sweep", fake_sweep("new"))
+    monkeypatch.setattr(fig4, "resume_sweep", fake_sweep("resume"))
+    results = tmp_path / "out" / "fig4-results.json"
+    base = ["--family", "pointmass", "--out", str(tmp_path / "out"), "--seeds", "0", "--cache", "",
+            "--pre-set", "time_limit_s=5", "total_env_steps=1000", "--stages"]
+    fig4.main(base + ["pretrain"])
+    fig4.main(base + ["pretrain-ours", "--extend"])  # ours on to 200; taskid at 100
+    taskid = tmp_path / "out" / "runs" / "pointmass-pre-taskid"
+    point = {"point": {"alpha3": 0.05, "seed": 0}, "env_steps": 200}
+    (taskid / "config.yaml").write_text("total_env_steps: 200\n")  # the resume of the stopped call
+    (taskid / "points.json").write_text(json.dumps([point]))  # its sweep ended at 200
+    now = time.time()
+    os.utime(taskid / "config.yaml", (now - 30.0, now - 30.0))
+    os.utime(taskid / "points.json", (now, now))
+    before = json.loads(results.read_text())["wall_s"]["pointmass-pre-taskid"]
+    capsys.readouterr()
+    fig4.main(base + ["pretrain-taskid", "--extend"])
+    assert calls == [("new", "pointmass-pre"), ("new", "pointmass-pre-taskid"), ("resume", "pointmass-pre")]
+    res = json.loads(results.read_text())
+    assert res["pretrain"]["pointmass-pre-taskid"][0]["env_steps"] == 200
+    assert before + 30.0 <= res["wall_s"]["pointmass-pre-taskid"] < before + 40.0
+    assert "its sweep went on to 200 env steps a point in an earlier call that a signal stopped" in capsys.readouterr().out
+    recorded = [{**point, "env_steps": 100}]
+    (taskid / "points.json").write_text(json.dumps([{**point, "env_steps": 150, "interrupted": True}]))
+    assert fig4._unrecorded(taskid, recorded, 200) is None  # stopped short: resuming goes on with it
+    assert fig4._unrecorded(taskid, [point], 200) is None  # nothing past what is recorded
+    (taskid / "points.json").write_text(json.dumps([point]))
+    assert fig4._unrecorded(taskid, recorded, 200)[0] == [point]
+
+
 def test_fig4_a_later_call_may_change_only_the_budget_settings(tmp_path, monkeypatch, capsys):
     """The calls of one fig4.py experiment (the same --out) may give another time_limit_s or
     total_env_steps (each device call's budget); any other --pre-set change is another experiment,

@@ -27,7 +27,9 @@ pretraining that its ``time_limit_s`` stopped (a device call is short): its swee
 points' checkpoints (`skill_mjx.sweep.resume_sweep`, the run folder must still be there) for another
 ``time_limit_s``, up to ``total_env_steps``, and is exported again (a pretraining that SIGINT/SIGTERM stopped, e.g.
 ``fig4_gpu.sh``'s ``STOP_S``, is saved where it stopped and extended the same way; the call then ends there; a
-taskid or transfer stage that a signal stops is not kept and runs again on the next call); taskid then pretrains for the env
+taskid or transfer stage that a signal stops is not kept and runs again on the next call; an extended sweep that ended but
+was not recorded, the signal landing between the two, is taken as it is by the next ``--extend``, its seconds read from its
+files' times); taskid then pretrains for the env
 steps it reached. Once taskid has pretrained, ``--extend`` takes it on after ours, from its checkpoints, to the env steps
 ours and noinference now have (with ``--stages pretrain-taskid``; until then taskid's transfer is skipped, so every method's
 skills have one budget); an extended stage drops the transfers made at the earlier budget (ours': every skill
@@ -65,6 +67,22 @@ def _sweep_file(runs: Path, name: str, base: str, grid: dict, **settings) -> Pat
     path = runs / f"sweep-{name}.yaml"
     path.write_text(yaml.safe_dump({"base": str(HERE / base), **settings, "grid": grid}))
     return path
+
+
+def _unrecorded(run_dir: Path, recorded: list, target: int | None) -> tuple[list, float] | None:
+    """A sweep segment that ended (its ``points.json`` written) after this script last recorded the stage,
+    then lost because a signal stopped the script before it recorded and exported it: (the sweep's summary,
+    the segment's seconds from ``config.yaml``, which a resume rewrites at its start, to ``points.json``),
+    or None. A summary short of ``target`` that a signal stopped is not taken: resuming goes on with it."""
+    summary_file, config_file = run_dir / "points.json", run_dir / "config.yaml"
+    if not summary_file.is_file() or not config_file.is_file():
+        return None
+    summary = json.loads(summary_file.read_text())
+    if summary[0]["env_steps"] <= recorded[0]["env_steps"]:
+        return None
+    if target is not None and summary[0].get("interrupted") and summary[0]["env_steps"] < int(target):
+        return None
+    return summary, max(0.0, summary_file.stat().st_mtime - config_file.stat().st_mtime)
 
 
 def _set_aside(runs: Path, name: str) -> None:
@@ -206,11 +224,18 @@ def main(argv=None) -> None:
             continue
         t0, before = time.perf_counter(), 0.0
         if extend:  # the budget settings of this call; the sweep's own settings are kept
-            before = results["wall_s"][name]
+            before, run_dir = results["wall_s"][name], runs / results["run_dirs"][name]
             changes = {k: v for k, v in pre_over.items() if k in RESUME_MAY_CHANGE}
             if stage == "pretrain-taskid":  # on to the env steps ours and noinference reached
                 changes["total_env_steps"] = results["pretrain"][ours_pre][0]["env_steps"]
-            run_dir, summary, _ = resume_sweep(runs / results["run_dirs"][name], changes, verbose=False)
+            if (adopted := _unrecorded(run_dir, results["pretrain"][name], changes.get("total_env_steps"))):
+                summary, seconds = adopted
+                before += seconds
+                print(f"{name}: its sweep went on to {summary[0]['env_steps']} env steps a point in an earlier call "
+                      f"that a signal stopped before recording it; taken as it is ({seconds:.0f} s of sweep, from its "
+                      "files' times)", flush=True)
+            else:
+                run_dir, summary, _ = resume_sweep(run_dir, changes, verbose=False)
         else:
             over = {**pre_over, "run_name": name}
             first = results["pretrain"].get(ours_pre)
