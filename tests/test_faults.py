@@ -158,6 +158,28 @@ def test_sigterm_and_sigint_save_and_exit_cleanly(background, target):
         assert not [line for line in proc.err if line.strip()], proc.describe()
 
 
+def test_stop_flags_nest_and_hand_on_signals_both_ways():
+    """A script's StopFlag around a training loop's: a signal the outer one holds stops the inner loop at
+    once (the inner takes it on at entry), one that comes while the inner is in force reaches the outer
+    (a signal in a sweep's last chunk is not lost), and the handlers are the ones before, after."""
+    from skill_mjx.train import StopFlag
+
+    before = signal.getsignal(signal.SIGINT)
+    with StopFlag() as outer:
+        with StopFlag() as inner:
+            assert inner.signal is None
+            os.kill(os.getpid(), signal.SIGTERM)
+            assert inner.signal == signal.SIGTERM and outer.signal is None
+        assert outer.signal == signal.SIGTERM
+    assert signal.getsignal(signal.SIGINT) is before
+    with StopFlag() as outer:
+        os.kill(os.getpid(), signal.SIGINT)
+        with StopFlag() as inner:
+            assert inner.signal == signal.SIGINT
+        assert outer.signal == signal.SIGINT
+    with StopFlag() as alone:
+        assert alone.signal is None
+
 def test_torn_metrics_line_after_the_checkpoint_is_dropped_on_resume(tmp_path):
     """A kill in the middle of a metrics write can leave a half line; resuming keeps only whole records."""
     from skill_mjx.train import _cut_jsonl

@@ -377,7 +377,7 @@ def test_fig4_extend_takes_a_taskid_sweep_that_ended_but_a_signal_kept_from_bein
     res = json.loads(results.read_text())
     assert res["pretrain"]["pointmass-pre-taskid"][0]["env_steps"] == 200
     assert before + 30.0 <= res["wall_s"]["pointmass-pre-taskid"] < before + 40.0
-    assert "its sweep went on to 200 env steps a point in an earlier call that a signal stopped" in capsys.readouterr().out
+    assert "its sweep went on to 200 env steps a point in an earlier call that was stopped" in capsys.readouterr().out
     recorded = [{**point, "env_steps": 100}]
     (taskid / "points.json").write_text(json.dumps([{**point, "env_steps": 150, "interrupted": True}]))
     assert fig4._unrecorded(taskid, recorded, 200) is None  # stopped short: resuming goes on with it
@@ -451,6 +451,41 @@ def test_fig4_a_signal_stop_keeps_a_pretraining_to_extend_and_drops_a_taskid_sta
     assert calls[3:] == [("new", "pointmass-pre-taskid")]  # runs again; the first stage kept
     assert list(json.loads(results.read_text())["pretrain"]) == ["pointmass-pre", "pointmass-pre-taskid"]
 
+
+def test_fig4_a_signal_after_a_sweep_ended_records_its_stage_then_ends_the_call(tmp_path, monkeypatch, capsys):
+    """A signal that lands once a sweep's chunks are done (session 45: just after taskid's sweep returned,
+    which lost its record) is held: the stage it lands in is recorded and exported, and the call ends before the
+    next one; the next call keeps it and goes on (stand-in sweeps that signal this process as they return)."""
+    import json
+    import os
+    import signal
+
+    import fig4
+
+    calls = []
+
+    def fake_sweep(path_or_dir, *a, **k):
+        name = k["overrides"]["run_name"]
+        calls.append(name)
+        d = tmp_path / "out" / "runs" / name
+        (d / "points" / "0").mkdir(parents=True, exist_ok=True)
+        os.kill(os.getpid(), signal.SIGINT)  # after the sweep's own flag: the final evaluation, points.json
+        grid = {"alpha2": 0.01} if name == "pointmass-pre" else {}
+        return d, [{"point": {**grid, "alpha3": 0.05, "seed": 0}, "env_steps": 100}], None
+
+    _stub_exports(fig4, monkeypatch)
+    monkeypatch.setattr(fig4, "run_sweep", fake_sweep)
+    argv = ["--family", "pointmass", "--out", str(tmp_path / "out"), "--stages", "pretrain", "--seeds", "0",
+            "--cache", "", "--pre-set", "total_env_steps=100"]
+    results = tmp_path / "out" / "fig4-results.json"
+    before = signal.getsignal(signal.SIGINT)
+    fig4.main(argv)
+    assert calls == ["pointmass-pre"] and list(json.loads(results.read_text())["pretrain"]) == ["pointmass-pre"]
+    assert "pointmass-pre: a signal came; the call ends after recording it" in capsys.readouterr().out
+    assert signal.getsignal(signal.SIGINT) is before
+    fig4.main(argv)
+    assert calls == ["pointmass-pre", "pointmass-pre-taskid"]
+    assert list(json.loads(results.read_text())["pretrain"]) == ["pointmass-pre", "pointmass-pre-taskid"]
 
 def test_qbias_discounted_returns_and_bias_by_hand():
     """qbias.discounted_returns against hand sums (γ = 0.5, a terminal cutting one episode) and

@@ -27,8 +27,9 @@ pretraining that its ``time_limit_s`` stopped (a device call is short): its swee
 points' checkpoints (`skill_mjx.sweep.resume_sweep`, the run folder must still be there) for another
 ``time_limit_s``, up to ``total_env_steps``, and is exported again (a pretraining that SIGINT/SIGTERM stopped, e.g.
 ``fig4_gpu.sh``'s ``STOP_S``, is saved where it stopped and extended the same way; the call then ends there; a
-taskid or transfer stage that a signal stops is not kept and runs again on the next call; an extended sweep that ended but
-was not recorded, the signal landing between the two, is taken as it is by the next ``--extend``, its seconds read from its
+taskid or transfer stage that a signal stops is not kept and runs again on the next call; a signal that lands outside a
+sweep's chunks is held until the stage it lands in is recorded, and the call ends there; an extended sweep that ended but
+was not recorded, its call killed between the two, is taken as it is by the next ``--extend``, its seconds read from its
 files' times); taskid then pretrains for the env
 steps it reached. Once taskid has pretrained, ``--extend`` takes it on after ours, from its checkpoints, to the env steps
 ours and noinference now have (with ``--stages pretrain-taskid``; until then taskid's transfer is skipped, so every method's
@@ -56,6 +57,7 @@ from skill_mjx import export
 from skill_mjx.config import RESUME_MAY_CHANGE, from_dict, parse_overrides, read_file
 from skill_mjx.metrics import read_jsonl, write_json
 from skill_mjx.sweep import resume_sweep, run_sweep
+from skill_mjx.train import StopFlag
 from skill_mjx.transfer import run_transfer_sweep
 
 HERE = Path(__file__).resolve().parents[1]
@@ -71,7 +73,8 @@ def _sweep_file(runs: Path, name: str, base: str, grid: dict, **settings) -> Pat
 
 def _unrecorded(run_dir: Path, recorded: list, target: int | None) -> tuple[list, float] | None:
     """A sweep segment that ended (its ``points.json`` written) after this script last recorded the stage,
-    then lost because a signal stopped the script before it recorded and exported it: (the sweep's summary,
+    then lost because the script was stopped before it recorded and exported it (a kill; a signal, before this
+    script held signals; session 45's taskid, and its files, are the case): (the sweep's summary,
     the segment's seconds from ``config.yaml``, which a resume rewrites at its start, to ``points.json``),
     or None. A summary short of ``target`` that a signal stopped is not taken: resuming goes on with it."""
     summary_file, config_file = run_dir / "points.json", run_dir / "config.yaml"
@@ -123,6 +126,11 @@ def grid_alphas(fam_cfg, pre_over: dict, alpha3_arg: str | None) -> tuple[float,
 
 
 def main(argv=None) -> None:
+    with StopFlag() as held:  # SIGINT/SIGTERM outside a sweep's chunks: held until the stage it lands in is recorded
+        _run(argv, held)
+
+
+def _run(argv, held: StopFlag) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--family", required=True, choices=("pointmass", "springwall", "lwall", "railpush"))
     p.add_argument("--out", required=True)
@@ -198,6 +206,12 @@ def main(argv=None) -> None:
     def save():
         write_json(path, results)
 
+    def signalled(name: str, where: str) -> bool:
+        """A signal held since the last stage (the sweeps hand theirs on): the call ends, saying where."""
+        if held.signal is not None:
+            print(f"{name}: a signal came; the call ends {where}", flush=True)
+        return held.signal is not None
+
     # 1. pretraining: ours + noinference (x the α3 values) in one program (α2, α3 are traced), taskid in another
     pre = {}
     ours_pre, taskid_pre = f"{fam}-pre", f"{fam}-pre-taskid"
@@ -222,6 +236,8 @@ def main(argv=None) -> None:
         if stage not in stages:
             print(f"{name}: not run (--stages {args.stages}); no transfer from it", flush=True)
             continue
+        if signalled(name, "before it"):
+            return
         t0, before = time.perf_counter(), 0.0
         if extend:  # the budget settings of this call; the sweep's own settings are kept
             before, run_dir = results["wall_s"][name], runs / results["run_dirs"][name]
@@ -232,7 +248,7 @@ def main(argv=None) -> None:
                 summary, seconds = adopted
                 before += seconds
                 print(f"{name}: its sweep went on to {summary[0]['env_steps']} env steps a point in an earlier call "
-                      f"that a signal stopped before recording it; taken as it is ({seconds:.0f} s of sweep, from its "
+                      f"that was stopped before recording it; taken as it is ({seconds:.0f} s of sweep, from its "
                       "files' times)", flush=True)
             else:
                 run_dir, summary, _ = resume_sweep(run_dir, changes, verbose=False)
@@ -270,6 +286,8 @@ def main(argv=None) -> None:
         if summary[0].get("interrupted"):  # saved where it stopped: --extend goes on from there
             print(f"{name}: stopped by a signal; the next stage waits (--extend goes on with this one)", flush=True)
             return
+        if signalled(name, "after recording it"):
+            return
 
     # 2. transfer: the four methods at one budget, each a vmapped sweep over the seeds
     tcfg = from_dict(tr_over, from_dict(read_file(HERE / f"transfer-{fam}.yaml")))
@@ -291,6 +309,8 @@ def main(argv=None) -> None:
             print(f"{fam}-transfer-{method}: skipped, {pre_name} has fewer env steps than {ours_pre} "
                   "(--extend with --stages pretrain-taskid takes it on to them)", flush=True)
             continue
+        if signalled(f"{fam}-transfer-{method}", "before it"):
+            return
         sweep_dir = pre.get(pre_name)
         t0 = time.perf_counter()
         ckpts = None if sweep_dir is None else [sweep_dir / "points" / str(i) for i in idx]
@@ -309,6 +329,8 @@ def main(argv=None) -> None:
             export.copy_logs(run_dir / "points" / str(i), logs, f"{name}-{i}-")
         save()
         print(f"{done}  final success " + " / ".join(f"{r['evals'][-1][1]:.2f}" for r in results["transfer"][method]), flush=True)
+        if signalled(name, "after recording it"):
+            return
 
 
 if __name__ == "__main__":

@@ -39,7 +39,7 @@ from skill_mjx.cpuhang import cpu_hang_arm, cpu_hang_warning
 from skill_mjx.evaluation import make_evaluator
 from skill_mjx.learner import hparams_from, make_train_step
 from skill_mjx.metrics import MetricsWriter, to_python
-from skill_mjx.train import _StopFlag, chunk_record, make_run_dir, out_of_time, write_run_config
+from skill_mjx.train import StopFlag, chunk_record, make_run_dir, out_of_time, write_run_config
 
 TRACED = ("alpha1", "alpha2", "alpha3", "lr_policy", "lr_q", "lr_inference", "lr_embedding", "lr_embedding_switch", "tau", "seed")
 
@@ -236,7 +236,7 @@ def run_points(base, configs: list, points: list[dict], env_of: Callable, extras
 
     t_loop = time.perf_counter()
     time_limited = stopped = False
-    with _StopFlag() as stop:  # SIGINT/SIGTERM: end the running chunk, save every point, return
+    with StopFlag() as stop:  # SIGINT/SIGTERM: end the running chunk, save every point, return
         for c in range(start, n_chunks):
             t0 = time.perf_counter()
             states, m = step(extras, states)

@@ -317,8 +317,12 @@ def _cut_jsonl(path: Path, keep: int) -> list[dict]:
     return records
 
 
-class _StopFlag:
-    """SIGTERM/SIGINT set a flag; the loop saves and exits after the running chunk."""
+class StopFlag:
+    """SIGTERM/SIGINT set a flag; the loop saves and exits after the running chunk.
+
+    Flags nest: one entered inside another (a script's flag around a training loop's) takes on a signal
+    the outer one already holds, so the loop stops after its first chunk, and hands the outer one a signal
+    that came while it was in force, so the script sees every signal, one in the last chunk included."""
 
     def __init__(self):
         self.signal = None
@@ -329,7 +333,9 @@ class _StopFlag:
             try:
                 self._old[sig] = signal.signal(sig, self._handle)
             except ValueError:  # not the main thread
-                pass
+                continue
+            if (outer := _flag_of(self._old[sig])) is not None and self.signal is None:
+                self.signal = outer.signal
         return self
 
     def _handle(self, signum, frame):
@@ -338,6 +344,14 @@ class _StopFlag:
     def __exit__(self, *exc):
         for sig, old in self._old.items():
             signal.signal(sig, old)
+            if (outer := _flag_of(old)) is not None and outer.signal is None:
+                outer.signal = self.signal
+
+
+def _flag_of(handler) -> "StopFlag | None":
+    """The StopFlag whose handler this is, or None (the default handler, a user's own)."""
+    flag = getattr(handler, "__self__", None)
+    return flag if isinstance(flag, StopFlag) else None
 
 
 def train(
@@ -443,7 +457,7 @@ def train(
 
     interrupted = time_limited = False
     t_loop = time.perf_counter()
-    with _StopFlag() as stop:
+    with StopFlag() as stop:
         for c in range(start_chunk, n_chunks):
             t0 = time.perf_counter()
             state, m = learner.step(state)
