@@ -353,29 +353,41 @@ def test_embedding_log_std_max_caps_p_z_given_t_and_not_q():
             validate(Config(task="pointmass-4goal", embedding_log_std_max=bad))
 
 
-def test_alpha3_tuned_toward_the_target_entropy_by_hand():
+def test_alpha3_and_alpha1_tuned_toward_their_target_entropies_by_hand():
     """lr_alpha3 > 0: after one update, α3 · exp(−lr_alpha3 · (H − target · A)) with H that update's
-    `entropy/policy`; a target above H raises α3, one below lowers it. One compiled learner (the
-    target is a static setting: a second one would be a second ~20 s compile), a target above H;
-    the rule it applies, learner.alpha3_step, is checked by hand for a target below H too."""
-    from skill_mjx.learner import alpha3_step
+    `entropy/policy`; lr_alpha1 > 0: α1 by the same rule on `entropy/embedding` (H[p(z|t)]) against
+    target_embedding_entropy · latent_dim. A target above H raises the weight, one below lowers it. One
+    compiled learner tuning both (the targets are static settings: a second one would be a second ~20 s
+    compile), targets above H; the rule it applies, learner.alpha_step, is checked by hand for a target below H too."""
+    from skill_mjx.learner import alpha_step
 
     A = envs.make(TINY["task"]).action_size
-    lr = 0.01
+    lr, lr1 = 0.01, 0.02
     cfg = Config(**{**TINY, "learning_starts": 4 * TINY["chunk_iters"], "updates_per_iter": 1, "alpha3": 0.05,
-                    "lr_alpha3": lr, "target_entropy": 10.0})  # lr_alpha3 = 0 (fixed α3): the sweep test above
+                    "lr_alpha3": lr, "target_entropy": 10.0,  # lr_alpha3 = 0 (fixed α3): the sweep test above
+                    "alpha1": 0.2, "lr_alpha1": lr1, "target_embedding_entropy": 3.0})
+    d = cfg.latent_dim
     learner = make_train_step(cfg, envs.make(cfg.task), donate=False)
     after, m = learner.step(learner.init(jax.random.PRNGKey(0), hparams_from(cfg)))  # chunk 1: one update
     assert int(after.updates) == 1
-    H = float(m["entropy/policy"])
-    assert 10.0 * A > H
+    H, H1 = float(m["entropy/policy"]), float(m["entropy/embedding"])
+    assert 10.0 * A > H and 3.0 * d > H1
     assert float(after.hparams.alpha3) == pytest.approx(0.05 * np.exp(-lr * (H - 10.0 * A)), rel=1e-5)
     assert float(after.hparams.alpha3) > 0.05
     assert float(m["learner/alpha3"]) == pytest.approx(0.05)  # the α3 the update used
-    lowered = float(alpha3_step(jnp.float32(0.05), jnp.float32(H), lr, -50.0 * A))  # the rule, a target below H
+    assert float(after.hparams.alpha1) == pytest.approx(0.2 * np.exp(-lr1 * (H1 - 3.0 * d)), rel=1e-5)
+    assert float(after.hparams.alpha1) > 0.2 and float(m["learner/alpha1"]) == pytest.approx(0.2)
+    lowered = float(alpha_step(jnp.float32(0.05), jnp.float32(H), lr, -50.0 * A))  # the rule, a target below H
     assert lowered == pytest.approx(0.05 * np.exp(-lr * (H + 50.0 * A)), rel=1e-5) and lowered < 0.05
     with pytest.raises(ConfigError, match="alpha3"):
         Config(lr_alpha3=0.01, alpha3=0.0)
+    with pytest.raises(ConfigError, match="alpha1"):
+        Config(lr_alpha1=0.01, alpha1=0.0)
+    with pytest.raises(ConfigError, match="embedding=taskid has none"):
+        Config(lr_alpha1=0.01, embedding="taskid")
+    with pytest.raises(ConfigError, match="out of a Bernoulli embedding's reach"):
+        Config(lr_alpha1=0.01, embedding="bernoulli", target_embedding_entropy=0.7)
+    Config(lr_alpha1=0.01, embedding="bernoulli", target_embedding_entropy=0.6)  # within reach
 
 
 def test_sweep_axes_are_the_learners_traced_settings():

@@ -176,7 +176,7 @@ def test_transfer_controller_choose_z(transferred):
 
 def test_transfer_tunes_the_controllers_alpha3(tmp_path, pretrained):
     """lr_alpha3 > 0 reaches the transfer's learner: the controller's α3 is moved by SAC's rule
-    (learner.alpha3_step, checked by hand in test_learner; its target is target_entropy times the
+    (learner.alpha_step, checked by hand in test_learner; its target is target_entropy times the
     action's size, here z's), so a target far above the controller's entropy raises α3 chunk after
     chunk. (docs/results.md §4y: at the transfer files' fixed α3 the controllers' entropy collapses.)"""
     from skill_mjx.metrics import read_jsonl

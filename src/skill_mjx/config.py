@@ -55,8 +55,10 @@ class Config:
     alpha1: float = 1e-4
     alpha2: float = 1e-5
     alpha3: float = 1e-4
-    lr_alpha3: float = 0.0  # > 0: α3 tuned toward target_entropy (SAC's rule; learner.alpha3_step); 0 = fixed. Static
+    lr_alpha3: float = 0.0  # > 0: α3 tuned toward target_entropy (SAC's rule; learner.alpha_step); 0 = fixed. Static
     target_entropy: float = -1.0  # nats per action dimension: the target H[π] is this times the action size. Static
+    lr_alpha1: float = 0.0  # > 0: α1 tuned toward target_embedding_entropy by the same rule; 0 = fixed. Static
+    target_embedding_entropy: float = 1.0  # nats per latent dimension: the target H[p(z|t)] is this times latent_dim. Static
     # optimisation — traced, sweepable
     lr_policy: float = 1e-4
     lr_q: float = 1e-4
@@ -111,7 +113,7 @@ _POSITIVE = (
     "total_env_steps", "latent_dim", "temperature", "num_envs", "replay_capacity", "batch_size", "seq_len",
     "updates_per_iter", "chunk_iters", "target_period", "q_critics", "eval_episodes", "eval_samples", "checkpoint_keep", "lr_policy", "lr_q", "lr_inference",
 )
-_NON_NEGATIVE = ("devices", "checkpoint_every", "eval_every", "z_period", "episode_length", "place_scale", "grasp_bonus", "history", "learning_starts", "alpha1", "alpha2", "alpha3", "max_grad_norm", "seed", "lr_embedding", "lr_embedding_switch", "time_limit_s", "lr_alpha3")
+_NON_NEGATIVE = ("devices", "checkpoint_every", "eval_every", "z_period", "episode_length", "place_scale", "grasp_bonus", "history", "learning_starts", "alpha1", "alpha2", "alpha3", "max_grad_norm", "seed", "lr_embedding", "lr_embedding_switch", "time_limit_s", "lr_alpha3", "lr_alpha1")
 
 
 # the settings a resumed run or sweep may change (`pretrain --resume`, `sweep --resume`); the rest are its own
@@ -124,7 +126,8 @@ def check_resume_changes(changes: dict) -> None:
         raise ConfigError(f"cannot change {', '.join(frozen)} when resuming; only {', '.join(sorted(RESUME_MAY_CHANGE))}")
 
 
-ALPHA3_RANGE = (1e-8, 10.0)  # where a tuned α3 (lr_alpha3 > 0) is kept (learner.alpha3_step)
+ALPHA_RANGE = (1e-8, 10.0)  # where a tuned α3 or α1 (lr_alpha3, lr_alpha1 > 0) is kept (learner.alpha_step)
+_BERNOULLI_MAX_ENTROPY = 0.6931471805599453  # ln 2 nats: a bit's most
 _INT_LIMIT = 2**31  # ints end up as int32 on the device (and seed in PRNGKey)
 
 
@@ -162,9 +165,15 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"tau must be in (0, 1], got {cfg.tau}")
     if not -5.0 < cfg.embedding_log_std_max <= 2.0:  # embeddings.LOG_STD_MIN, LOG_STD_MAX (config.py imports no jax)
         raise ConfigError(f"embedding_log_std_max must be in (-5, 2] (the log-std bounds), got {cfg.embedding_log_std_max}")
-    if cfg.lr_alpha3 > 0 and not ALPHA3_RANGE[0] <= cfg.alpha3 <= ALPHA3_RANGE[1]:
-        raise ConfigError(f"lr_alpha3 > 0 tunes α3 from its start value, which must be in "
-                          f"[{ALPHA3_RANGE[0]:g}, {ALPHA3_RANGE[1]:g}], got alpha3={cfg.alpha3}")
+    for k in (3, 1):
+        if getattr(cfg, f"lr_alpha{k}") > 0 and not ALPHA_RANGE[0] <= getattr(cfg, f"alpha{k}") <= ALPHA_RANGE[1]:
+            raise ConfigError(f"lr_alpha{k} > 0 tunes α{k} from its start value, which must be in "
+                              f"[{ALPHA_RANGE[0]:g}, {ALPHA_RANGE[1]:g}], got alpha{k}={getattr(cfg, f'alpha{k}')}")
+    if cfg.lr_alpha1 > 0 and cfg.embedding not in ("gaussian", "bernoulli"):
+        raise ConfigError(f"lr_alpha1 > 0 tunes the entropy weight of p(z|t); embedding={cfg.embedding} has none")
+    if cfg.lr_alpha1 > 0 and cfg.embedding == "bernoulli" and not cfg.target_embedding_entropy < _BERNOULLI_MAX_ENTROPY:
+        raise ConfigError(f"target_embedding_entropy={cfg.target_embedding_entropy} nats a bit is out of a Bernoulli "
+                          f"embedding's reach (at most ln 2 = {_BERNOULLI_MAX_ENTROPY:.4f}): α1 would only climb")
     for name in ("policy_hidden", "q_hidden", "inference_hidden"):
         if not getattr(cfg, name) or any(h <= 0 for h in getattr(cfg, name)):
             raise ConfigError(f"{name} must be a non-empty list of positive sizes, got {list(getattr(cfg, name))}")

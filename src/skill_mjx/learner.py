@@ -20,7 +20,7 @@ from flax import struct
 from jax.flatten_util import ravel_pytree
 
 from skill_mjx import networks as nw
-from skill_mjx.config import ALPHA3_RANGE, Config, ConfigError
+from skill_mjx.config import ALPHA_RANGE, Config, ConfigError
 from skill_mjx.embeddings import EmbeddingSpec
 from skill_mjx.envs import State, VmapEnv, wrap
 from skill_mjx.losses import HParams, Networks, Params, make_loss
@@ -59,12 +59,12 @@ def hparams_from(config: Config) -> HParams:
     )
 
 
-def alpha3_step(alpha3: jax.Array, entropy: jax.Array, lr: float, target: float) -> jax.Array:
-    """α3 after one update of SAC's temperature rule (Haarnoja et al. 2018, "SAC and applications",
-    Eq. 18): a gradient step on log α3 of J = α3 · (H[π] − H̄), H̄ = `target` (nats), H[π] the
-    update's estimate (`entropy/policy`): log α3 ← log α3 − lr · (H[π] − H̄), kept in
-    config.ALPHA3_RANGE. Too little entropy raises α3, too much lowers it."""
-    return jnp.clip(alpha3 * jnp.exp(-lr * (entropy - target)), *ALPHA3_RANGE)
+def alpha_step(alpha: jax.Array, entropy: jax.Array, lr: float, target: float) -> jax.Array:
+    """An entropy weight after one update of SAC's temperature rule (Haarnoja et al. 2018, "SAC and
+    applications", Eq. 18): a gradient step on log α of J = α · (H − H̄), H̄ = `target` (nats), H the
+    update's estimate (α3: H[π], `entropy/policy`; α1: H[p(z|t)], `entropy/embedding`):
+    log α ← log α − lr · (H − H̄), kept in config.ALPHA_RANGE. Too little entropy raises α, too much lowers it."""
+    return jnp.clip(alpha * jnp.exp(-lr * (entropy - target)), *ALPHA_RANGE)
 
 
 def make_networks(config: Config, env) -> Networks:
@@ -237,6 +237,7 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
     E, T, d = config.num_envs, env.num_tasks, nets.z_dim
     min_rows = max(replay.window, -(-config.learning_starts // E))
     target_entropy = config.target_entropy * env.action_size  # H̄ of the tuned α3 (lr_alpha3 > 0), nats
+    target_embedding = config.target_embedding_entropy * nets.z_dim  # H̄ of the tuned α1 (lr_alpha1 > 0), nats
 
     def init(key: jax.Array, hp: HParams, shard: jax.Array | None = None) -> TrainState:
         """shard: this shard's index; its envs and RNG stream differ, its networks do not."""
@@ -293,10 +294,13 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
             copy = ok & (updates % config.target_period == 0)
             target = jax.tree.map(lambda t, q: jnp.where(copy, q, t), ts.target_q, new_params.q)
         metrics = dict(metrics, **{"learner/skipped_updates": 1.0 - finite.astype(jnp.float32)})
-        if config.lr_alpha3 > 0:  # α3 lives in the state's hparams: a resumed run goes on from the tuned value
-            metrics["learner/alpha3"] = hp.alpha3  # the value this update used (a fixed α3 is the config's)
-            tuned = alpha3_step(hp.alpha3, metrics["entropy/policy"], config.lr_alpha3, target_entropy)
-            hp = hp.replace(alpha3=jnp.where(ok, tuned, hp.alpha3))
+        # α3 and α1 live in the state's hparams: a resumed run goes on from the tuned values
+        for k, lr, measured, h_bar in ((3, config.lr_alpha3, "entropy/policy", target_entropy),
+                                       (1, config.lr_alpha1, "entropy/embedding", target_embedding)):
+            if lr > 0:
+                alpha = getattr(hp, f"alpha{k}")
+                metrics[f"learner/alpha{k}"] = alpha  # the value this update used (a fixed one is the config's)
+                hp = hp.replace(**{f"alpha{k}": jnp.where(ok, alpha_step(alpha, metrics[measured], lr, h_bar), alpha)})
         return ts.replace(params=new_params, opt_state=new_opt, target_q=target, updates=updates, hparams=hp), metrics
 
     def updates_block(ts: TrainState, key: jax.Array, ready=True):
