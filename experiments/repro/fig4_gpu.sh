@@ -59,7 +59,8 @@ TR_STEPS=${TR_STEPS:-1024000}  # whole chunks for every method: 4 x (20 x 256 x 
 TR_S=${TR_S:-150}
 ALPHA3=${ALPHA3:-}  # empty: the family file's α3 (0.01 since session 20); 0.01,0.0001 puts Table 1's 1e-4 beside it
 STOP_S=${STOP_S:-0}  # > 0: stop fig4.py (SIGINT) after this many seconds; finished stages are kept and copied, and a
-# pretrain-ours sweep it stops saves every point at that chunk (EXTEND=1 goes on from there; taskid/transfer start over)
+# pretrain-ours sweep it stops saves every point at that chunk (EXTEND=1 goes on from there; taskid/transfer start over);
+# one that lands between a sweep's chunks and its record (its final evaluation, an export) waits for the record
 PRE="num_envs=128 batch_size=256 seq_len=10 updates_per_iter=8 chunk_iters=50 eval_every=250000 total_env_steps=20000000 time_limit_s=$PRE_S ${PRE_EXTRA:-}"
 TR="num_envs=256 batch_size=256 updates_per_iter=16 chunk_iters=20 eval_every=250000 total_env_steps=$TR_STEPS time_limit_s=$TR_S ${TR_EXTRA:-}"
 if [ -n "${CARRY_IN:-}" ]; then
