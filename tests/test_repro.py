@@ -386,6 +386,51 @@ def test_fig4_extend_takes_a_taskid_sweep_that_ended_but_a_signal_kept_from_bein
     assert fig4._unrecorded(taskid, recorded, 200)[0] == [point]
 
 
+def test_fig4_another_transfer_time_limit_reruns_only_the_transfers_it_cut(tmp_path, monkeypatch, capsys):
+    """The transfers' time_limit_s is a cap: a later call with another value keeps the transfers that reached their
+    budget and runs again those the old cap stopped (session 45: scratch's at TR_S=150); any other --transfer-set
+    change runs every transfer again (stand-in sweeps, exports and transfers)."""
+    import json
+
+    import fig4
+
+    calls = []
+
+    def fake_sweep(path_or_dir, *a, **k):
+        name = k["overrides"]["run_name"]
+        d = tmp_path / "out" / "runs" / name
+        (d / "points" / "0").mkdir(parents=True, exist_ok=True)
+        grid = {"alpha2": 0.01} if name == "pointmass-pre" else {}
+        return d, [{"point": {**grid, "alpha3": 0.05, "seed": 0}, "env_steps": 100}] * (2 if grid else 1), None
+
+    def fake_transfer(cfg, fam, method, ckpts, seeds, verbose):
+        calls.append((method, cfg.time_limit_s, cfg.total_env_steps))
+        d = Path(cfg.run_dir) / cfg.run_name
+        (d / "points" / "0").mkdir(parents=True, exist_ok=True)
+        (d / "points" / "0" / "eval.jsonl").write_text('{"env_steps": 10, "success": [0.0]}\n')
+        cut = method == "scratch" and cfg.time_limit_s < 100
+        return d, [{"point": {"seed": 0, "ckpt": None}, "env_steps": 50 if cut else 80,
+                    **({"time_limited": True} if cut else {})}], None
+
+    _stub_exports(fig4, monkeypatch)
+    monkeypatch.setattr(fig4, "run_sweep", fake_sweep)
+    monkeypatch.setattr(fig4, "run_transfer_sweep", fake_transfer)
+    monkeypatch.setattr(fig4, "points_where", lambda summary, **values: [0])
+    base = ["--family", "pointmass", "--out", str(tmp_path / "out"), "--seeds", "0", "--cache", "",
+            "--pre-set", "total_env_steps=100", "--methods", "ours,scratch", "--transfer-set", "total_env_steps=80"]
+    results = tmp_path / "out" / "fig4-results.json"
+    fig4.main(base + ["time_limit_s=50"])
+    assert [c[0] for c in calls] == ["ours", "scratch"]
+    res = json.loads(results.read_text())["transfer"]
+    assert res["scratch"][0]["time_limited"] and res["scratch"][0]["env_steps"] == 50 and "time_limited" not in res["ours"][0]
+    capsys.readouterr()
+    fig4.main(base + ["time_limit_s=400"])  # a larger cap: scratch again, ours kept
+    assert calls[2:] == [("scratch", 400.0, 80)]
+    assert "the transfers its old value cut run again: scratch" in capsys.readouterr().out
+    assert json.loads(results.read_text())["transfer"]["scratch"][0]["env_steps"] == 80
+    fig4.main(base[:-1] + ["total_env_steps=160", "time_limit_s=400"])  # another budget: every transfer again
+    assert [c[0] for c in calls[3:]] == ["ours", "scratch"]
+
 def test_fig4_a_later_call_may_change_only_the_budget_settings(tmp_path, monkeypatch, capsys):
     """The calls of one fig4.py experiment (the same --out) may give another time_limit_s or
     total_env_steps (each device call's budget); any other --pre-set change is another experiment,

@@ -34,7 +34,9 @@ files' times); taskid then pretrains for the env
 steps it reached. Once taskid has pretrained, ``--extend`` takes it on after ours, from its checkpoints, to the env steps
 ours and noinference now have (with ``--stages pretrain-taskid``; until then taskid's transfer is skipped, so every method's
 skills have one budget); an extended stage drops the transfers made at the earlier budget (ours': every skill
-method's; taskid's: its own), and they run again. Compiled programs go to a persistent XLA cache (``--cache``, default ``<runs>/xla-cache``):
+method's; taskid's: its own), and they run again. A call with another ``--transfer-set`` runs every transfer again, but
+where only its ``time_limit_s`` differs (a safety cap) only the transfers the old cap stopped short run again, e.g. scratch's
+(one decision a task step) under a larger cap. Compiled programs go to a persistent XLA cache (``--cache``, default ``<runs>/xla-cache``):
 the ours and noinference transfer sweeps are the same program and compile once.
 Writes ``<out>/fig4-results.json`` (per method and seed: the transfer evaluation curve; per
 pretraining point: its final evaluation per task; wall time per stage) and copies each point's
@@ -86,6 +88,10 @@ def _unrecorded(run_dir: Path, recorded: list, target: int | None) -> tuple[list
     if target is not None and summary[0].get("interrupted") and summary[0]["env_steps"] < int(target):
         return None
     return summary, max(0.0, summary_file.stat().st_mtime - config_file.stat().st_mtime)
+
+
+def _without(settings: dict, key: str) -> dict:
+    return {k: v for k, v in settings.items() if k != key}
 
 
 def _set_aside(runs: Path, name: str) -> None:
@@ -185,8 +191,14 @@ def _run(argv, held: StopFlag) -> None:
             p.error(f"{path} holds another experiment ({differ} differ; "
                     f"only {', '.join(sorted(RESUME_MAY_CHANGE))} may change between calls): give another --out")
         results = {"run_dirs": {}, **old, "device": results["device"], "jax": results["jax"], "transfer_set": args.transfer_set}
-        if old.get("transfer_set") != args.transfer_set:
+        was_tr, now_tr = parse_overrides(old.get("transfer_set") or []), dict(tr_over)
+        if _without(was_tr, "time_limit_s") != _without(now_tr, "time_limit_s"):
             results["transfer"] = {}  # another transfer budget: the transfers run again
+        elif was_tr.get("time_limit_s") != now_tr.get("time_limit_s"):  # another cap: only what the old one cut runs again
+            if cut := [m for m, runs_of in results["transfer"].items() if any(r.get("time_limited") for r in runs_of)]:
+                for m in cut:
+                    del results["transfer"][m]
+                print(f"another transfer time_limit_s: the transfers its old value cut run again: {', '.join(cut)}", flush=True)
 
     def finished(name: str) -> Path | None:
         """A finished pretraining stage's skills export (what transfer reads; it survives the run folders)."""
@@ -323,7 +335,8 @@ def _run(argv, held: StopFlag) -> None:
             return
         done = record(name, run_dir, t0, summary)
         results["transfer"][method] = [
-            {"seed": s["point"]["seed"], "ckpt": s["point"]["ckpt"], "evals": _evals(run_dir / "points" / str(i))}
+            {"seed": s["point"]["seed"], "ckpt": s["point"]["ckpt"], "evals": _evals(run_dir / "points" / str(i)),
+             "env_steps": s.get("env_steps"), **({"time_limited": True} if s.get("time_limited") else {})}
             for i, s in enumerate(summary)]
         for i in range(len(summary)):
             export.copy_logs(run_dir / "points" / str(i), logs, f"{name}-{i}-")

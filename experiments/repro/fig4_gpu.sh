@@ -17,7 +17,8 @@
 # and scratch alike, since a run rounds its budget up to whole chunks) at 256 envs, 16 updates per learner step (a controller
 # decision of z_period task steps, or one task step for scratch), TR_S seconds as a safety cap. Everything else is the family's experiment files.
 # scratch makes 16 updates a task step, z_period (50) times the skill methods' per env step, so TR_S=150 stops it early
-# (railpush, H200, session 45: 460,800 env steps in 177 s; noinference's 1,024,000 took 64 s): give scratch's call TR_S=400.
+# (railpush, H200, session 45: 460,800 env steps in 177 s; noinference's 1,024,000 took 64 s): give scratch's call TR_S=400
+# (fig4.py keeps the transfers that reached their budget under the old TR_S and runs again those it cut).
 # ALPHA3 (e.g. 0.01,0.0001): fig4.py's --alpha3, an α3 axis of the ours/noinference program (the
 # first value is the one taskid and the transfers use). PRE_EXTRA / TR_EXTRA: more key=value settings
 # after the pretraining / transfer ones above (later wins), e.g. PRE_EXTRA="place_scale=0.3" or
