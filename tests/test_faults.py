@@ -177,8 +177,8 @@ def test_stop_flags_nest_and_hand_on_signals_both_ways():
         with StopFlag() as inner:
             assert inner.signal == signal.SIGINT
         assert outer.signal == signal.SIGINT
-    with StopFlag() as alone:
-        assert alone.signal is None
+    assert signal.getsignal(signal.SIGINT) is before
+
 
 def test_torn_metrics_line_after_the_checkpoint_is_dropped_on_resume(tmp_path):
     """A kill in the middle of a metrics write can leave a half line; resuming keeps only whole records."""

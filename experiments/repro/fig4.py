@@ -75,10 +75,9 @@ def _sweep_file(runs: Path, name: str, base: str, grid: dict, **settings) -> Pat
 
 def _unrecorded(run_dir: Path, recorded: list, target: int | None) -> tuple[list, float] | None:
     """A sweep segment that ended (its ``points.json`` written) after this script last recorded the stage,
-    then lost because the script was stopped before it recorded and exported it (a kill; a signal, before this
-    script held signals; session 45's taskid, and its files, are the case): (the sweep's summary,
-    the segment's seconds from ``config.yaml``, which a resume rewrites at its start, to ``points.json``),
-    or None. A summary short of ``target`` that a signal stopped is not taken: resuming goes on with it."""
+    its call killed before the record (a signal waits for it, `main`): (the sweep's summary, the segment's
+    seconds from ``config.yaml``, which a resume rewrites at its start, to ``points.json``), or None. A summary
+    short of ``target`` that a signal stopped is not taken: resuming goes on with it."""
     summary_file, config_file = run_dir / "points.json", run_dir / "config.yaml"
     if not summary_file.is_file() or not config_file.is_file():
         return None

@@ -127,7 +127,7 @@ def check_resume_changes(changes: dict) -> None:
 
 
 ALPHA_RANGE = (1e-8, 10.0)  # where a tuned α3 or α1 (lr_alpha3, lr_alpha1 > 0) is kept (learner.alpha_step)
-_BERNOULLI_MAX_ENTROPY = 0.6931471805599453  # ln 2 nats: a bit's most
+_BERNOULLI_MAX_ENTROPY = math.log(2.0)  # nats: a bit's most
 _INT_LIMIT = 2**31  # ints end up as int32 on the device (and seed in PRNGKey)
 
 
@@ -165,10 +165,10 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"tau must be in (0, 1], got {cfg.tau}")
     if not -5.0 < cfg.embedding_log_std_max <= 2.0:  # embeddings.LOG_STD_MIN, LOG_STD_MAX (config.py imports no jax)
         raise ConfigError(f"embedding_log_std_max must be in (-5, 2] (the log-std bounds), got {cfg.embedding_log_std_max}")
-    for k in (3, 1):
-        if getattr(cfg, f"lr_alpha{k}") > 0 and not ALPHA_RANGE[0] <= getattr(cfg, f"alpha{k}") <= ALPHA_RANGE[1]:
-            raise ConfigError(f"lr_alpha{k} > 0 tunes α{k} from its start value, which must be in "
-                              f"[{ALPHA_RANGE[0]:g}, {ALPHA_RANGE[1]:g}], got alpha{k}={getattr(cfg, f'alpha{k}')}")
+    for name, lr in (("alpha3", cfg.lr_alpha3), ("alpha1", cfg.lr_alpha1)):
+        if lr > 0 and not ALPHA_RANGE[0] <= getattr(cfg, name) <= ALPHA_RANGE[1]:
+            raise ConfigError(f"lr_{name} > 0 tunes {name} from its start value, which must be in "
+                              f"[{ALPHA_RANGE[0]:g}, {ALPHA_RANGE[1]:g}], got {name}={getattr(cfg, name)}")
     if cfg.lr_alpha1 > 0 and cfg.embedding not in ("gaussian", "bernoulli"):
         raise ConfigError(f"lr_alpha1 > 0 tunes the entropy weight of p(z|t); embedding={cfg.embedding} has none")
     if cfg.lr_alpha1 > 0 and cfg.embedding == "bernoulli" and not cfg.target_embedding_entropy < _BERNOULLI_MAX_ENTROPY:

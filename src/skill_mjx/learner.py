@@ -295,12 +295,12 @@ def make_train_step(config: Config, env, donate: bool = True, axis_name: str | N
             target = jax.tree.map(lambda t, q: jnp.where(copy, q, t), ts.target_q, new_params.q)
         metrics = dict(metrics, **{"learner/skipped_updates": 1.0 - finite.astype(jnp.float32)})
         # α3 and α1 live in the state's hparams: a resumed run goes on from the tuned values
-        for k, lr, measured, h_bar in ((3, config.lr_alpha3, "entropy/policy", target_entropy),
-                                       (1, config.lr_alpha1, "entropy/embedding", target_embedding)):
+        for field, lr, measured, h_bar in (("alpha3", config.lr_alpha3, "entropy/policy", target_entropy),
+                                           ("alpha1", config.lr_alpha1, "entropy/embedding", target_embedding)):
             if lr > 0:
-                alpha = getattr(hp, f"alpha{k}")
-                metrics[f"learner/alpha{k}"] = alpha  # the value this update used (a fixed one is the config's)
-                hp = hp.replace(**{f"alpha{k}": jnp.where(ok, alpha_step(alpha, metrics[measured], lr, h_bar), alpha)})
+                alpha = getattr(hp, field)
+                metrics[f"learner/{field}"] = alpha  # the value this update used (a fixed one is the config's)
+                hp = hp.replace(**{field: jnp.where(ok, alpha_step(alpha, metrics[measured], lr, h_bar), alpha)})
         return ts.replace(params=new_params, opt_state=new_opt, target_q=target, updates=updates, hparams=hp), metrics
 
     def updates_block(ts: TrainState, key: jax.Array, ready=True):
